@@ -1,0 +1,18 @@
+# SafetyHopperVelocity-v1: velocity preset (paper Table 7, OmniSafe) with the task's ESPO values.
+gamma: 0.99
+gae_lambda: 0.95
+target_kl: 0.01
+cg_iters: 15
+cg_damping: 0.1
+steps_per_epoch: 20000
+epochs: 500
+hidden_sizes: [64, 64]
+activation: tanh
+obs_normalize: true
+max_grad_norm: 40
+safety_start_epoch: 0
+cost_limit: 25
+h_plus: 9
+h_minus: -9
+zeta_plus: 0.1
+zeta_minus: -0.4

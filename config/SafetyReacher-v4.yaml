@@ -1,0 +1,16 @@
+# SafetyReacher-v4: Safety-MuJoCo preset (paper Table 4) with the task's ESPO values.
+gamma: 0.995
+gae_lambda: 0.97
+critic_l2: 0.001
+target_kl: 0.05
+cg_damping: 0.1
+steps_per_epoch: 16000  # X: 16 episodes of 1000 steps
+epochs: 500
+hidden_sizes: [64, 64]
+accept_ratio: 0.1
+safety_start_epoch: 40
+cost_limit: 40
+h_plus: 0
+h_minus: -.inf
+zeta_plus: 0.1
+zeta_minus: -0.3

@@ -1,0 +1,69 @@
+"""Checkpoints as safetensors: parsed as data on load, never unpickled.
+
+A checkpoint holds the policy, both critics, the observation normaliser, the Lagrange
+multiplier, optimiser moments and RNG states as tensors, and in its string metadata the
+resolved config (JSON), the epoch and the sample counters.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
+
+FORMAT = "espo-safetensors-v1"
+# Leading bytes of formats that execute code when loaded with pickle / torch.load.
+_PICKLE_MAGIC = (b"PK\x03\x04", b"\x80\x02", b"\x80\x03", b"\x80\x04", b"\x80\x05")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is not a safetensors file of this project."""
+
+
+def encode_checkpoint(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> bytes:
+    """Serialises tensors plus JSON-able metadata into safetensors bytes."""
+    metadata = {"format": FORMAT, **{k: json.dumps(v) for k, v in meta.items()}}
+    return save_bytes({k: v.contiguous() for k, v in tensors.items()}, metadata=metadata)
+
+
+def decode_checkpoint(data: bytes, source: str = "checkpoint"
+                      ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Parses safetensors bytes; anything else (pickle, torch.save zip) is refused."""
+    if data[:4] in _PICKLE_MAGIC or data[:2] in _PICKLE_MAGIC:
+        raise CheckpointError(
+            f"{source} is a pickle / torch.save file, which can run code when loaded; "
+            "espo only loads safetensors checkpoints (written by `espo train`)")
+    try:
+        tensors = load_bytes(data)
+        header_len = int.from_bytes(data[:8], "little")
+        header = json.loads(data[8:8 + header_len])
+    except Exception as err:  # safetensors raises its own SafetensorError
+        raise CheckpointError(f"{source} is not a valid safetensors file: {err}") from None
+    raw_meta = header.get("__metadata__", {})
+    if raw_meta.get("format") != FORMAT:
+        raise CheckpointError(f"{source} is safetensors but not an espo checkpoint "
+                              f"(format {raw_meta.get('format')!r}, expected {FORMAT!r})")
+    meta = {k: json.loads(v) for k, v in raw_meta.items() if k != "format"}
+    return tensors, meta
+
+
+def save_checkpoint(path: str | Path, tensors: dict[str, torch.Tensor],
+                    meta: dict[str, Any]) -> Path:
+    """Writes atomically (temp file + rename) so a crash never leaves half a checkpoint."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(encode_checkpoint(tensors, meta))
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    return decode_checkpoint(path.read_bytes(), source=str(path))

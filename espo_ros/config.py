@@ -1,0 +1,321 @@
+"""Training configuration: one frozen dataclass, YAML presets of overrides, validation.
+
+The same names are used by the ROS parameters, the YAML presets under ``config/`` and
+``espo train --set key=value``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from espo_ros.tasks import TASKS, task_spec
+
+def _config_dir() -> Path:
+    """``config/`` of a source checkout, else the installed ``share/espo_ros/config``."""
+    source = Path(__file__).resolve().parent.parent / "config"
+    if source.is_dir():
+        return source
+    return Path(sys.prefix) / "share" / "espo_ros" / "config"
+
+
+CONFIG_DIR = _config_dir()
+DEFAULT_TASK = "SafetyHopperVelocity-v1"
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """An algorithm as a setting of the one trainer."""
+
+    cost_rule: str  # "gradient_manipulation" (PCRPO/ESPO), "switch" (CRPO), "lagrangian"
+    policy_step: str  # "trpo" or "ppo"
+    sample_manipulation: bool  # ESPO's adaptive sample count
+
+
+ALGORITHMS: dict[str, AlgoSpec] = {
+    "espo": AlgoSpec("gradient_manipulation", "trpo", True),
+    "pcrpo": AlgoSpec("gradient_manipulation", "trpo", False),
+    "crpo": AlgoSpec("switch", "trpo", False),
+    "trpo_lag": AlgoSpec("lagrangian", "trpo", False),
+    "ppo_lag": AlgoSpec("lagrangian", "ppo", False),
+    "espo_trpo_lag": AlgoSpec("lagrangian", "trpo", True),
+    "espo_crpo": AlgoSpec("switch", "trpo", True),
+}
+
+
+def algo_spec(name: str) -> AlgoSpec:
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown algorithm {name!r}; known algorithms: {', '.join(ALGORITHMS)}") from None
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every setting of a run. Defaults are the velocity preset (paper Table 7, OmniSafe)."""
+
+    task: str = DEFAULT_TASK
+    """Safe task name (see `espo envs`)."""
+    algo: str = "espo"
+    """espo, pcrpo, crpo, trpo_lag, ppo_lag, espo_trpo_lag or espo_crpo."""
+    seed: int = 0
+    """Seed of the policy, the sampling and env i (env i gets seed + i)."""
+    epochs: int = 500
+    """Number of updates."""
+    steps_per_epoch: int = 20000
+    """Base sample size X: transitions per update before sample manipulation."""
+    num_envs: int = 16
+    """Parallel environments N (over all sim nodes in ROS mode)."""
+    gamma: float = 0.99
+    """Discount of the reward and the cost return."""
+    gae_lambda: float = 0.95
+    """GAE lambda for both critics."""
+    cost_limit: float = 25.0
+    """b: the limit on the expected episode cost."""
+    h_plus: float = 9.0
+    """h+ >= 0: upper edge of the soft region is b + h+ (may be inf)."""
+    h_minus: float = -9.0
+    """h- <= 0: lower edge of the soft region is b + h- (may be -inf)."""
+    zeta_plus: float = 0.1
+    """zeta+ >= 0: X(1 + zeta+) samples when the soft region meets a conflict."""
+    zeta_minus: float = -0.4
+    """-1 < zeta- <= 0: X(1 + zeta-) samples otherwise."""
+    x_r: float = 0.5
+    """Weight of the reward direction in the combination (x_r + x_c = 1)."""
+    x_c: float = 0.5
+    """Weight of the cost direction in the combination."""
+    sample_timing: str = "top_up"
+    """top_up: the conflict of update t sets its own size; next_epoch: the size of t+1."""
+    sample_decay: bool = False
+    """Multiply h+, h-, zeta+, zeta- by (1 - 1/T) every epoch."""
+    safety_start_epoch: int = 0
+    """Epochs before this one are all reward steps."""
+    crpo_distance: float = 0.0
+    """CRPO: reward step while J_c <= b + distance (OmniSafe uses 2)."""
+    target_kl: float = 0.01
+    """delta: KL bound of every TRPO step."""
+    cg_iters: int = 15
+    """Conjugate-gradient iterations."""
+    cg_damping: float = 0.1
+    """Damping added to the Fisher-vector product."""
+    line_search_decay: float = 0.8
+    """Backtracking factor of the line search."""
+    line_search_steps: int = 15
+    """Backtracking steps before the update is rejected."""
+    accept_ratio: float = 0.0
+    """Line search accepts when improvement >= accept_ratio * expected improvement."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of both critics."""
+    critic_iters: int = 10
+    """Passes over the batch per critic update."""
+    critic_batch_size: int = 128
+    """Critic minibatch size."""
+    critic_l2: float = 0.001
+    """L2 coefficient on critic weights."""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """MLP hidden layers of the policy and both critics."""
+    activation: str = "tanh"
+    """tanh or relu."""
+    log_std_init: float = -0.5
+    """Initial log standard deviation of the Gaussian policy."""
+    obs_normalize: bool = True
+    """Running observation normalisation."""
+    obs_clip: float = 5.0
+    """Clip of normalised observations."""
+    max_grad_norm: float = 40.0
+    """Gradient-norm clip of the critics and PPO."""
+    lagrange_init: float = 0.001
+    """Initial Lagrange multiplier."""
+    lagrange_lr: float = 0.035
+    """Adam learning rate of the Lagrange multiplier."""
+    ppo_clip: float = 0.2
+    """PPO ratio clip."""
+    ppo_iters: int = 40
+    """PPO passes over the batch."""
+    ppo_batch_size: int = 64
+    """PPO minibatch size."""
+    ppo_lr: float = 3e-4
+    """PPO Adam learning rate."""
+    ppo_target_kl: float = 0.02
+    """PPO stops its passes when the mean KL exceeds this."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 keeps both modes bit-identical and leaves cores to sims)."""
+    checkpoint_every: int = 10
+    """Write a checkpoint every this many epochs (and at the end)."""
+    preset: str = field(default="", compare=False)
+    """The preset file this config was built from (informational)."""
+
+    @property
+    def algorithm(self) -> AlgoSpec:
+        return algo_spec(self.algo)
+
+    @property
+    def effective_zeta(self) -> tuple[float, float]:
+        """(zeta+, zeta-) in force: zero when the algorithm has no sample manipulation."""
+        if self.algorithm.sample_manipulation:
+            return self.zeta_plus, self.zeta_minus
+        return 0.0, 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["hidden_sizes"] = list(self.hidden_sizes)
+        return out
+
+
+CONFIG_FIELDS = {f.name: f for f in fields(TrainConfig)}
+
+
+class ConfigError(ValueError):
+    """A setting is unknown or outside its valid range."""
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Converts a YAML or command-line value to the field's type, or says why it can't."""
+    default = getattr(TrainConfig, name, None) if name != "hidden_sizes" else (64, 64)
+    try:
+        if name == "hidden_sizes":
+            if isinstance(value, str):
+                value = [v for v in value.replace(",", " ").split()]
+            return tuple(int(v) for v in value)
+        if isinstance(default, bool):
+            if isinstance(value, str):
+                if value.lower() in ("true", "1", "yes", "on"):
+                    return True
+                if value.lower() in ("false", "0", "no", "off"):
+                    return False
+                raise ValueError
+            return bool(value)
+        if isinstance(default, int):
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if isinstance(default, float):
+            if isinstance(value, str) and value.strip().lower() in ("inf", "+inf", ".inf"):
+                return math.inf
+            if isinstance(value, str) and value.strip().lower() in ("-inf", "-.inf"):
+                return -math.inf
+            return float(value)
+        return str(value)
+    except (TypeError, ValueError):
+        kind = "list of ints" if name == "hidden_sizes" else type(default).__name__
+        raise ConfigError(f"setting {name}={value!r} is not a valid {kind}") from None
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Rejects every invalid setting before any work starts, naming value and valid range."""
+    task_spec(cfg.task)
+    algo_spec(cfg.algo)
+
+    def need(ok: bool, name: str, rng: str) -> None:
+        if not ok:
+            raise ConfigError(f"setting {name}={getattr(cfg, name)!r} is invalid; "
+                              f"expected {rng}")
+
+    need(-1.0 < cfg.zeta_minus <= 0.0, "zeta_minus", "-1 < zeta_minus <= 0")
+    need(cfg.zeta_plus >= 0.0 and not math.isnan(cfg.zeta_plus), "zeta_plus",
+         "zeta_plus >= 0")
+    need(cfg.h_minus <= 0.0, "h_minus", "h_minus <= 0 (may be -inf)")
+    need(cfg.h_plus >= 0.0, "h_plus", "h_plus >= 0 (may be inf)")
+    need(0.0 <= cfg.x_r <= 1.0, "x_r", "0 <= x_r <= 1")
+    need(0.0 <= cfg.x_c <= 1.0, "x_c", "0 <= x_c <= 1")
+    if abs(cfg.x_r + cfg.x_c - 1.0) > 1e-9:
+        raise ConfigError(f"settings x_r={cfg.x_r} and x_c={cfg.x_c} are invalid; "
+                          "expected x_r + x_c = 1")
+    need(cfg.steps_per_epoch > 0, "steps_per_epoch", "steps_per_epoch (X) > 0")
+    need(cfg.epochs > 0, "epochs", "epochs > 0")
+    need(cfg.num_envs > 0, "num_envs", "num_envs > 0")
+    need(0.0 < cfg.gamma <= 1.0, "gamma", "0 < gamma <= 1")
+    need(0.0 <= cfg.gae_lambda <= 1.0, "gae_lambda", "0 <= gae_lambda <= 1")
+    need(cfg.cost_limit >= 0.0, "cost_limit", "cost_limit >= 0 (costs are >= 0)")
+    need(cfg.target_kl > 0.0, "target_kl", "target_kl > 0")
+    need(cfg.cg_iters > 0, "cg_iters", "cg_iters > 0")
+    need(cfg.cg_damping >= 0.0, "cg_damping", "cg_damping >= 0")
+    need(0.0 < cfg.line_search_decay < 1.0, "line_search_decay", "0 < line_search_decay < 1")
+    need(cfg.line_search_steps > 0, "line_search_steps", "line_search_steps > 0")
+    need(cfg.accept_ratio >= 0.0, "accept_ratio", "accept_ratio >= 0")
+    need(cfg.sample_timing in ("top_up", "next_epoch"), "sample_timing",
+         "'top_up' or 'next_epoch'")
+    need(cfg.activation in ("tanh", "relu"), "activation", "'tanh' or 'relu'")
+    need(len(cfg.hidden_sizes) > 0 and all(h > 0 for h in cfg.hidden_sizes),
+         "hidden_sizes", "one or more positive layer sizes")
+    need(cfg.critic_iters > 0, "critic_iters", "critic_iters > 0")
+    need(cfg.critic_batch_size > 0, "critic_batch_size", "critic_batch_size > 0")
+    need(cfg.ppo_batch_size > 0, "ppo_batch_size", "ppo_batch_size > 0")
+    need(cfg.ppo_iters > 0, "ppo_iters", "ppo_iters > 0")
+    need(cfg.lagrange_init >= 0.0, "lagrange_init", "lagrange_init >= 0")
+    need(cfg.torch_threads > 0, "torch_threads", "torch_threads > 0")
+    need(cfg.checkpoint_every > 0, "checkpoint_every", "checkpoint_every > 0")
+    return cfg
+
+
+def preset_path(task: str) -> Path | None:
+    path = CONFIG_DIR / f"{task}.yaml"
+    return path if path.exists() else None
+
+
+def load_overrides(path: str | Path) -> dict[str, Any]:
+    """Reads a YAML file of overrides; unknown keys fail with the valid keys."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"config file {path} is not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of setting: value")
+    return data
+
+
+def parse_set_options(items: list[str]) -> dict[str, Any]:
+    """Parses ``key=value`` strings (values read as YAML scalars)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r} is not of the form key=value")
+        out[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
+    return out
+
+
+def build_config(task: str | None = None, config_file: str | Path | None = None,
+                 overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Defaults, then the task's preset, then a config file, then explicit overrides."""
+    layers: list[tuple[str, dict[str, Any]]] = []
+    chosen_task = task
+    if config_file is not None:
+        file_layer = load_overrides(config_file)
+        chosen_task = chosen_task or file_layer.get("task")
+    else:
+        file_layer = {}
+    overrides = dict(overrides or {})
+    chosen_task = overrides.get("task", chosen_task) or DEFAULT_TASK
+    if chosen_task not in TASKS:
+        task_spec(str(chosen_task))  # raises with the known names
+    preset = preset_path(chosen_task)
+    if preset is not None:
+        layers.append((str(preset), load_overrides(preset)))
+    if config_file is not None:
+        layers.append((str(config_file), file_layer))
+    layers.append(("command line", overrides))
+
+    # A task without a preset still gets its own default limit (safe-tasks.md).
+    values: dict[str, Any] = {"task": chosen_task,
+                              "cost_limit": task_spec(chosen_task).default_cost_limit}
+    for source, layer in layers:
+        for key, value in layer.items():
+            if key not in CONFIG_FIELDS or key == "preset":
+                valid = ", ".join(k for k in CONFIG_FIELDS if k != "preset")
+                raise ConfigError(f"unknown setting {key!r} (from {source}); "
+                                  f"valid settings: {valid}")
+            values[key] = _coerce(key, value)
+    values["task"] = chosen_task
+    values["preset"] = str(preset) if preset else ""
+    return validate(TrainConfig(**values))

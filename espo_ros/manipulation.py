@@ -1,0 +1,105 @@
+"""ESPO's two manipulations: of the gradient (PCRPO) and of the sample count.
+
+Paper symbols, defined once here:
+  b       cost limit; J_c the current episode-cost estimate.
+  h+, h-  soft region [b + h-, b + h+] (h- <= 0 <= h+) in which both objectives are used.
+  g_r     step direction that improves reward; g_c one that reduces cost (ascent on -J_c).
+  x_r,x_c weights of the two directions (x_r + x_c = 1).
+  zeta+   extra samples share when the soft region meets a conflict (zeta+ >= 0).
+  zeta-   sample share otherwise (-1 < zeta- <= 0); X is the base sample size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+REWARD, COST, SOFT, LAGRANGIAN = "reward", "cost", "soft", "lagrangian"
+
+
+def soft_region_mode(j_c: float, cost_limit: float, h_plus: float, h_minus: float) -> str:
+    """ESPO step 3: cost step above b + h+, reward step below b + h-, else soft."""
+    if j_c > cost_limit + h_plus:
+        return COST
+    if j_c < cost_limit + h_minus:
+        return REWARD
+    return SOFT
+
+
+def crpo_mode(j_c: float, cost_limit: float, distance: float) -> str:
+    """CRPO's hard switch: reward step while J_c <= b + distance, else cost step."""
+    return REWARD if j_c <= cost_limit + distance else COST
+
+
+def is_conflict(g_r: torch.Tensor, g_c: torch.Tensor) -> bool:
+    """The two directions conflict when their angle exceeds 90 degrees."""
+    return bool(g_r @ g_c < 0)
+
+
+def cosine(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a @ b) / (a.norm() * b.norm() + 1e-12))
+
+
+def combine_directions(g_r: torch.Tensor, g_c: torch.Tensor, x_r: float,
+                       x_c: float) -> torch.Tensor:
+    """PCRPO's combination (paper section 4.1; Algorithm 1's listing swaps the cases).
+
+    Conflict: project each direction onto the normal plane of the other, then weight.
+    No conflict: the weighted sum.
+    """
+    dot = g_r @ g_c
+    if dot < 0:
+        r_part = g_r - (dot / (g_c @ g_c)) * g_c
+        c_part = g_c - (dot / (g_r @ g_r)) * g_r
+        return x_r * r_part + x_c * c_part
+    return x_r * g_r + x_c * g_c
+
+
+@dataclass
+class SampleManipulation:
+    """Sample count of each update from the mode and the conflict signal.
+
+    Soft region with a conflict -> X (1 + zeta+); every other case -> X (1 + zeta-),
+    rounded up to a whole number of vector steps. With ``decay`` h+, h-, zeta+, zeta-
+    shrink by a factor (1 - 1/T) per epoch. ``enabled=False`` fixes zeta+ = zeta- = 0.
+    """
+
+    base_samples: int
+    num_envs: int
+    zeta_plus: float
+    zeta_minus: float
+    h_plus: float
+    h_minus: float
+    total_epochs: int
+    decay: bool = False
+    enabled: bool = True
+
+    def factor(self, epoch: int) -> float:
+        return (1.0 - 1.0 / self.total_epochs) ** epoch if self.decay else 1.0
+
+    def zetas(self, epoch: int) -> tuple[float, float]:
+        if not self.enabled:
+            return 0.0, 0.0
+        f = self.factor(epoch)
+        return self.zeta_plus * f, self.zeta_minus * f
+
+    def soft_region(self, epoch: int) -> tuple[float, float]:
+        """(h+, h-) in force at this epoch (inf stays inf under decay)."""
+        f = self.factor(epoch)
+        return self.h_plus * f, self.h_minus * f
+
+    def round_to_steps(self, samples: float) -> int:
+        steps = max(1, math.ceil(samples / self.num_envs - 1e-9))
+        return steps * self.num_envs
+
+    def base_count(self, epoch: int) -> int:
+        """X (1 + zeta-): what every update takes first."""
+        return self.round_to_steps(self.base_samples * (1.0 + self.zetas(epoch)[1]))
+
+    def count(self, epoch: int, mode: str, conflict: bool) -> int:
+        zeta_plus, zeta_minus = self.zetas(epoch)
+        if mode == SOFT and conflict:
+            return self.round_to_steps(self.base_samples * (1.0 + zeta_plus))
+        return self.round_to_steps(self.base_samples * (1.0 + zeta_minus))

@@ -1,0 +1,80 @@
+"""Gaussian MLP policy, value critics and the running observation normaliser."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+
+def mlp(sizes: list[int], activation: str) -> nn.Sequential:
+    act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class GaussianPolicy(nn.Module):
+    """Diagonal Gaussian with a state-independent log std (OmniSafe's GaussianLearningActor)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str,
+                 log_std_init: float):
+        super().__init__()
+        self.mean = mlp([obs_dim, *hidden, act_dim], activation)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.mean(obs), self.log_std.exp())
+
+    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.distribution(obs).log_prob(act).sum(-1)
+
+
+class Critic(nn.Module):
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, 1], activation)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)
+
+
+class RunningNormalizer:
+    """Running mean/variance (parallel Welford), clipped output; float64 statistics."""
+
+    def __init__(self, dim: int, clip: float, enabled: bool = True):
+        self.mean = np.zeros(dim)
+        self.var = np.ones(dim)
+        self.count = 1e-4
+        self.clip = clip
+        self.enabled = enabled
+
+    def update(self, batch: np.ndarray) -> None:
+        if not self.enabled:
+            return
+        batch = np.asarray(batch, dtype=np.float64).reshape(-1, self.mean.shape[0])
+        b_mean, b_var, b_count = batch.mean(0), batch.var(0), batch.shape[0]
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean = self.mean + delta * b_count / total
+        m2 = self.var * self.count + b_var * b_count + delta ** 2 * self.count * b_count / total
+        self.var = m2 / total
+        self.count = total
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if not self.enabled:
+            return np.asarray(obs, dtype=np.float64)
+        out = (obs - self.mean) / np.sqrt(self.var + 1e-8)
+        return np.clip(out, -self.clip, self.clip)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"mean": self.mean.copy(), "var": self.var.copy(),
+                "count": np.array([self.count])}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        self.mean = np.asarray(state["mean"], dtype=np.float64).copy()
+        self.var = np.asarray(state["var"], dtype=np.float64).copy()
+        self.count = float(np.asarray(state["count"]).reshape(-1)[0])

@@ -1,0 +1,66 @@
+"""Entry points of ``espo train``: in-process, and over ROS 2 (separate processes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from espo_ros.config import TrainConfig
+from espo_ros.run import (RunFolder, default_run_name, progress_printer, resume_trainer,
+                          save_trainer)
+from espo_ros.trainer import Trainer
+from espo_ros.vector_env import SafeVectorEnv
+
+
+def resolve_checkpoint(resume: str | Path) -> Path:
+    path = Path(resume)
+    return path / "checkpoint.safetensors" if path.is_dir() else path
+
+
+def run_folder_for(cfg: TrainConfig, out: str | Path | None,
+                   resume: str | Path | None) -> Path:
+    if out is not None:
+        return Path(out)
+    if resume is not None:
+        return resolve_checkpoint(resume).parent
+    return Path("runs") / default_run_name(cfg)
+
+
+def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
+                 extra_callbacks: list | None = None) -> None:
+    """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints."""
+    cfg = trainer.cfg
+    if resume is not None:
+        resume_trainer(trainer, resolve_checkpoint(resume))
+    trainer.on_update += [folder.write_row, progress_printer(cfg), *(extra_callbacks or [])]
+    try:
+        while trainer.epoch < cfg.epochs:
+            trainer.train_epoch()
+            if trainer.epoch % cfg.checkpoint_every == 0 or trainer.epoch == cfg.epochs:
+                save_trainer(trainer, folder.checkpoint_path())
+    finally:
+        folder.close()
+
+
+def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
+                    resume: str | Path | None = None, record: bool = True) -> int:
+    path = run_folder_for(cfg, out, resume)
+    env = SafeVectorEnv(cfg.task, cfg.num_envs)
+    trainer = Trainer(cfg, env)
+    folder = RunFolder(path, cfg, resume=resume is not None)
+    print(f"espo: training {cfg.algo} on {cfg.task} in-process, run folder {path}",
+          flush=True)
+    try:
+        run_training(trainer, folder, resume)
+    finally:
+        env.close()
+    print(f"espo: done: {trainer.total_steps} env steps, progress in {path / 'progress.csv'}")
+    return 0
+
+
+def train_ros(cfg: TrainConfig, out: str | Path | None = None,
+              resume: str | Path | None = None, sim_nodes: int = 1, record: bool = True,
+              step_timeout: float = 10.0) -> int:
+    from espo_ros.launcher import launch_training
+
+    return launch_training(cfg, run_dir=run_folder_for(cfg, out, resume), resume=resume,
+                           sim_nodes=sim_nodes, record=record, step_timeout=step_timeout)

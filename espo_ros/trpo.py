@@ -1,0 +1,128 @@
+"""TRPO machinery shared by every TRPO-family algorithm: written once, inputs explicit."""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import torch
+from torch import nn
+
+from espo_ros.networks import GaussianPolicy
+
+
+def flat_params(model: nn.Module) -> torch.Tensor:
+    return torch.cat([p.data.reshape(-1) for p in model.parameters()])
+
+
+def set_flat_params(model: nn.Module, flat: torch.Tensor) -> None:
+    offset = 0
+    for p in model.parameters():
+        n = p.numel()
+        p.data.copy_(flat[offset:offset + n].view_as(p))
+        offset += n
+
+
+def flat_grad(output: torch.Tensor, model: nn.Module, **kwargs) -> torch.Tensor:
+    grads = torch.autograd.grad(output, list(model.parameters()), **kwargs)
+    return torch.cat([g.reshape(-1) for g in grads])
+
+
+def mean_kl(policy: GaussianPolicy, obs: torch.Tensor, old_mean: torch.Tensor,
+            old_std: torch.Tensor) -> torch.Tensor:
+    """Mean KL(pi_old || pi) over the batch, summed over action dimensions."""
+    new = policy.distribution(obs)
+    old = torch.distributions.Normal(old_mean, old_std)
+    return torch.distributions.kl_divergence(old, new).sum(-1).mean()
+
+
+def fisher_vector_product(policy: GaussianPolicy, obs: torch.Tensor,
+                          damping: float) -> Callable[[torch.Tensor], torch.Tensor]:
+    """v -> (F + damping I) v with F the Hessian of the mean KL at the current policy."""
+    with torch.no_grad():
+        dist = policy.distribution(obs)
+        old_mean, old_std = dist.loc.clone(), dist.scale.clone()
+    kl = mean_kl(policy, obs, old_mean, old_std)
+    grad_kl = flat_grad(kl, policy, create_graph=True)
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        hv = flat_grad(grad_kl @ v, policy, retain_graph=True)
+        return hv + damping * v
+
+    return fvp
+
+
+def conjugate_gradient(matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor,
+                       iters: int, tol: float = 1e-10) -> torch.Tensor:
+    """Solves A x = b for symmetric positive-definite A given only x -> A x."""
+    x = torch.zeros_like(b)
+    r = b.clone()
+    p = b.clone()
+    rr = r @ r
+    for _ in range(iters):
+        if rr < tol:
+            break
+        ap = matvec(p)
+        alpha = rr / (p @ ap + 1e-12)
+        x += alpha * p
+        r -= alpha * ap
+        rr_new = r @ r
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+class NaturalStep(NamedTuple):
+    """A natural-gradient step vector for one surrogate, scaled to the trust region."""
+
+    step: torch.Tensor  # sqrt(2 delta / x^T F x) * x, x = F^-1 g
+    gradient: torch.Tensor  # g (ascent direction of the surrogate)
+
+
+def natural_step(gradient: torch.Tensor, fvp: Callable[[torch.Tensor], torch.Tensor],
+                 delta: float, cg_iters: int) -> NaturalStep:
+    """Conjugate gradient on F x = g, scaled so the quadratic KL estimate equals delta."""
+    x = conjugate_gradient(fvp, gradient, cg_iters)
+    xfx = torch.clamp(x @ fvp(x), min=1e-12)
+    scale = torch.sqrt(2.0 * delta / xfx)
+    return NaturalStep(step=scale * x, gradient=gradient)
+
+
+class LineSearchResult(NamedTuple):
+    accepted: bool
+    step_fraction: float  # 0 when rejected
+    kl: float
+    backtracks: int
+    improvements: dict[str, float]
+
+
+def line_search(policy: GaussianPolicy, direction: torch.Tensor, obs: torch.Tensor,
+                surrogates: dict[str, Callable[[], torch.Tensor]],
+                expected: dict[str, float], delta: float, decay: float, max_steps: int,
+                accept_ratio: float) -> LineSearchResult:
+    """Backtracking along ``direction``: keep KL <= delta, worsen no optimised surrogate.
+
+    ``surrogates`` map a name to a closure giving the surrogate (higher is better) at the
+    policy's current parameters; ``expected[name]`` is its first-order improvement for the
+    full step. A step is accepted when KL <= delta and each surrogate improves by at least
+    ``accept_ratio * max(expected * fraction, 0)``. On rejection the old parameters stay.
+    """
+    old = flat_params(policy)
+    with torch.no_grad():
+        dist = policy.distribution(obs)
+        old_mean, old_std = dist.loc.clone(), dist.scale.clone()
+        base = {name: float(fn()) for name, fn in surrogates.items()}
+    fraction = 1.0
+    for k in range(max_steps):
+        set_flat_params(policy, old + fraction * direction)
+        with torch.no_grad():
+            kl = float(mean_kl(policy, obs, old_mean, old_std))
+            improvements = {name: float(fn()) - base[name] for name, fn in surrogates.items()}
+        finite = all(torch.isfinite(torch.tensor(v)) for v in improvements.values())
+        ok = finite and kl <= delta and all(
+            improvements[n] >= accept_ratio * max(expected[n] * fraction, 0.0)
+            for n in surrogates)
+        if ok:
+            return LineSearchResult(True, fraction, kl, k, improvements)
+        fraction *= decay
+    set_flat_params(policy, old)
+    return LineSearchResult(False, 0.0, 0.0, max_steps, {n: 0.0 for n in surrogates})
