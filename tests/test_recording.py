@@ -1,0 +1,506 @@
+"""Tests for espo_ros.recording: definitions, QoS YAML, round trips, rosbag2 record, recovery."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.records import Footer
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+
+from espo_ros.recording import (
+    DefinitionNotFoundError,
+    IncompleteRecordingError,
+    QosProfile,
+    RunRecorder,
+    inspect,
+    iter_messages,
+    qos_profile_yaml,
+    qos_profiles_yaml,
+    recover,
+    ros2_definition_text,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARE = Path(sys.prefix) / "share"
+SEP = "\n" + "=" * 80 + "\nMSG: "
+
+
+def _msg_text(pkg: str, name: str) -> str:
+    return (SHARE / pkg / "msg" / f"{name}.msg").read_bytes().decode()
+
+
+def _write_msg(share: Path, pkg: str, name: str, text: str) -> None:
+    d = share / pkg / "msg"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / f"{name}.msg").write_text(text)
+
+
+# --- definition text --------------------------------------------------------------------------
+
+def test_definition_matches_rosbag2_own_test(tmp_path: Path) -> None:
+    # rosbag2 jazzy rosbag2_cpp/test/.../test_local_message_definition_source.cpp,
+    # can_find_msg_deps, with the same rosbag2_test_msgdefs files.
+    _write_msg(tmp_path, "rosbag2_test_msgdefs", "BasicMsg", "float32 c\n")
+    _write_msg(tmp_path, "rosbag2_test_msgdefs", "ComplexMsg", "rosbag2_test_msgdefs/BasicMsg b\n")
+    text = ros2_definition_text("rosbag2_test_msgdefs/ComplexMsg", [str(tmp_path)])
+    assert text == (
+        "rosbag2_test_msgdefs/BasicMsg b\n"
+        "\n"
+        "================================================================================\n"
+        "MSG: rosbag2_test_msgdefs/BasicMsg\n"
+        "float32 c\n")
+
+
+def test_definition_diagnostic_array_sorted_depth_first() -> None:
+    text = ros2_definition_text("diagnostic_msgs/msg/DiagnosticArray")
+    # rosbag2 keeps dependencies in a std::set: sorted, so DiagnosticStatus (bare name, resolved
+    # in diagnostic_msgs) comes before std_msgs/Header, and KeyValue is nested under it.
+    expected = (
+        _msg_text("diagnostic_msgs", "DiagnosticArray")
+        + SEP + "diagnostic_msgs/DiagnosticStatus\n"
+        + _msg_text("diagnostic_msgs", "DiagnosticStatus")
+        + SEP + "diagnostic_msgs/KeyValue\n" + _msg_text("diagnostic_msgs", "KeyValue")
+        + SEP + "std_msgs/Header\n" + _msg_text("std_msgs", "Header")
+        + SEP + "builtin_interfaces/Time\n" + _msg_text("builtin_interfaces", "Time"))
+    assert text == expected
+    assert "/msg/" not in "".join(line for line in text.splitlines() if line.startswith("MSG:"))
+    # comments are kept verbatim
+    assert "# for timestamp" in text
+
+
+def test_definition_imu_each_dep_once() -> None:
+    text = ros2_definition_text("sensor_msgs/msg/Imu")
+    headers = [line for line in text.split("\n") if line.startswith("MSG: ")]
+    assert headers == [
+        "MSG: geometry_msgs/Quaternion",
+        "MSG: geometry_msgs/Vector3",
+        "MSG: std_msgs/Header",
+        "MSG: builtin_interfaces/Time",
+    ]
+    assert text.startswith(_msg_text("sensor_msgs", "Imu"))
+    assert text.count("=" * 80) == 4
+
+
+def test_definition_builtins_arrays_constants_defaults(tmp_path: Path) -> None:
+    outer = (
+        "# Outer Foo fake  <- comment, not a field\n"
+        "int32 X=5\n"
+        "string S='a b'\n"
+        "float64[] a\n"
+        "uint8[16] b\n"
+        "string<=10 c\n"
+        "wstring w\n"
+        "int32 d 7\n"
+        "int32[<=4] e [1, 2]\n"
+        "  # indented comment Zed thing\n"
+        "Inner[<=3] inner\n"
+        "pkg_b/Other[] others\n"
+        "Inner single\n")
+    inner = "pkg_b/Other o\nbool flag true\n"
+    other = "float32 x\n"
+    _write_msg(tmp_path, "pkg_a", "Outer", outer)
+    _write_msg(tmp_path, "pkg_a", "Inner", inner)
+    _write_msg(tmp_path, "pkg_b", "Other", other)
+    text = ros2_definition_text("pkg_a/msg/Outer", [str(tmp_path)])
+    # depth-first: pkg_b/Other is reached through Inner first and not repeated afterwards
+    assert text == outer + SEP + "pkg_a/Inner\n" + inner + SEP + "pkg_b/Other\n" + other
+
+
+def test_definition_missing_type(tmp_path: Path) -> None:
+    _write_msg(tmp_path, "pkg_a", "Broken", "pkg_a_missing/Nope n\n")
+    with pytest.raises(DefinitionNotFoundError):
+        ros2_definition_text("pkg_a/msg/Broken", [str(tmp_path)])
+    with pytest.raises(ValueError):
+        ros2_definition_text("not a type")
+
+
+# --- QoS --------------------------------------------------------------------------------------
+
+def _qos(history="keep_last", depth=10, reliability="reliable", durability="volatile",
+         deadline=(0, 0), lifespan=(0, 0), liveliness="system_default", lease=(0, 0),
+         avoid=False) -> dict:
+    return {
+        "history": history, "depth": depth, "reliability": reliability,
+        "durability": durability,
+        "deadline": {"sec": deadline[0], "nsec": deadline[1]},
+        "lifespan": {"sec": lifespan[0], "nsec": lifespan[1]},
+        "liveliness": liveliness,
+        "liveliness_lease_duration": {"sec": lease[0], "nsec": lease[1]},
+        "avoid_ros_namespace_conventions": avoid,
+    }
+
+
+def test_qos_yaml_default_exact_text() -> None:
+    # rosbag2_storage/src/rosbag2_storage/qos.cpp (version 9): keys in this order, strings.
+    assert qos_profile_yaml() == (
+        "- history: keep_last\n"
+        "  depth: 10\n"
+        "  reliability: reliable\n"
+        "  durability: volatile\n"
+        "  deadline:\n"
+        "    sec: 0\n"
+        "    nsec: 0\n"
+        "  lifespan:\n"
+        "    sec: 0\n"
+        "    nsec: 0\n"
+        "  liveliness: system_default\n"
+        "  liveliness_lease_duration:\n"
+        "    sec: 0\n"
+        "    nsec: 0\n"
+        "  avoid_ros_namespace_conventions: false")
+    assert yaml.safe_load(qos_profile_yaml()) == [_qos()]
+
+
+def test_qos_yaml_latched_and_durations() -> None:
+    text = qos_profile_yaml("best_effort", "transient_local", "keep_all", 1,
+                            deadline=1_500_000_000, lifespan=(2, 5), liveliness="automatic",
+                            liveliness_lease_duration=3, avoid_ros_namespace_conventions=True)
+    assert yaml.safe_load(text) == [_qos(
+        history="keep_all", depth=1, reliability="best_effort", durability="transient_local",
+        deadline=(1, 500_000_000), lifespan=(2, 5), liveliness="automatic", lease=(0, 3),
+        avoid=True)]
+
+
+def test_qos_yaml_rmw_ints_and_several_profiles() -> None:
+    # rmw enum values (rclpy's IntEnums): history 1 keep_last, reliability 2 best_effort,
+    # durability 1 transient_local, liveliness 1 automatic
+    text = qos_profiles_yaml([
+        QosProfile(reliability=2, durability=1, history=1, depth=5, liveliness=1),
+        QosProfile(),
+    ])
+    assert yaml.safe_load(text) == [
+        _qos(depth=5, reliability="best_effort", durability="transient_local",
+             liveliness="automatic"),
+        _qos(),
+    ]
+    with pytest.raises(ValueError):
+        qos_profile_yaml("sometimes")
+    with pytest.raises(ValueError):
+        qos_profile_yaml(reliability=9)
+
+
+# --- writing and reading ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def ros_msgs():
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import String
+    return serialize_message, String, Imu
+
+
+def _imu(Imu, i: int):
+    m = Imu()
+    m.header.frame_id = f"imu{i}"
+    m.header.stamp.sec = 100 + i
+    m.header.stamp.nanosec = 7 * i
+    m.orientation.w = 1.0
+    m.angular_velocity.z = 0.25 * i
+    m.linear_acceleration_covariance = [float(k + i) for k in range(9)]
+    return m
+
+
+def _record(path: Path, ros_msgs, **kwargs) -> list[tuple[str, int, int, bytes]]:
+    serialize, String, Imu = ros_msgs
+    written = []
+    with RunRecorder(path, metadata={"config": {"seed": "3", "algo": "trpo"}},
+                     custom_data={"run": "r1"}, **kwargs) as rec:
+        s = rec.add_channel("/chatter", "std_msgs/msg/String", qos_profile_yaml(),
+                            type_hash="RIHS01_abc")
+        s2 = rec.add_channel("/chatter2", "std_msgs/msg/String",
+                             qos_profile_yaml(durability="transient_local", depth=1))
+        imu = rec.add_channel("/imu", "sensor_msgs/msg/Imu",
+                              qos_profile_yaml("best_effort", depth=5))
+        # log times out of order on purpose: the reader must sort them
+        for i, t in enumerate([30, 10, 20, 50, 40]):
+            data = serialize(String(data=f"hello {i}"))
+            rec.write(s, data, 1_000 + t, 900 + t)
+            written.append(("/chatter", 1_000 + t, 900 + t, data))
+        data = serialize(String(data="latched"))
+        rec.write(s2, data, 1_005, 1_004)
+        written.append(("/chatter2", 1_005, 1_004, data))
+        for i in range(3):
+            data = serialize(_imu(Imu, i))
+            rec.write(imu, data, 1_001 + 10 * i, 1_000 + 10 * i)
+            written.append(("/imu", 1_001 + 10 * i, 1_000 + 10 * i, data))
+        rec.add_attachment("ckpt.pt", b"\x00\x01weights", "application/octet-stream")
+    return written
+
+
+def test_round_trip_decodes_to_original_values(tmp_path: Path, ros_msgs) -> None:
+    path = tmp_path / "run.mcap"
+    written = _record(path, ros_msgs)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert sorted(s.name for s in summary.schemas.values()) == [
+            "sensor_msgs/msg/Imu", "std_msgs/msg/String"]  # one schema per type
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        imu_schema = next(s for s in summary.schemas.values() if s.name.endswith("Imu"))
+        assert imu_schema.data.decode() == ros2_definition_text("sensor_msgs/msg/Imu")
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert {c.message_encoding for c in channels.values()} == {"cdr"}
+        assert channels["/chatter"].metadata == {
+            "offered_qos_profiles": qos_profile_yaml(), "topic_type_hash": "RIHS01_abc"}
+        assert channels["/chatter2"].metadata == {
+            "offered_qos_profiles": qos_profile_yaml(durability="transient_local", depth=1)}
+        decoded = [(c.topic, m.log_time, m.publish_time, d)
+                   for _, c, m, d in reader.iter_decoded_messages(log_time_order=True)]
+    strings = [(t, lt, pt, d.data) for t, lt, pt, d in decoded if t == "/chatter"]
+    assert strings == [("/chatter", 1_010, 910, "hello 1"), ("/chatter", 1_020, 920, "hello 2"),
+                       ("/chatter", 1_030, 930, "hello 0"), ("/chatter", 1_040, 940, "hello 4"),
+                       ("/chatter", 1_050, 950, "hello 3")]
+    imus = [d for t, _, _, d in decoded if t == "/imu"]
+    assert [m.header.frame_id for m in imus] == ["imu0", "imu1", "imu2"]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in imus] == [
+        (100, 0), (101, 7), (102, 14)]
+    assert [m.angular_velocity.z for m in imus] == [0.0, 0.25, 0.5]
+    assert list(imus[2].linear_acceleration_covariance) == [float(k + 2) for k in range(9)]
+    assert imus[0].orientation.w == 1.0
+
+    # iter_messages: exact bytes, log-time order, topic filter
+    got = list(iter_messages(path))
+    assert [g[2] for g in got] == sorted(w[1] for w in written)
+    assert sorted((t, lt, pt, d) for t, _, lt, pt, d in got) == sorted(written)
+    assert {(t, ty) for t, ty, *_ in got} == {
+        ("/chatter", "std_msgs/msg/String"), ("/chatter2", "std_msgs/msg/String"),
+        ("/imu", "sensor_msgs/msg/Imu")}
+    only_imu = list(iter_messages(path, topics=["/imu"]))
+    assert [(t, lt) for t, _, lt, _, _ in only_imu] == [("/imu", 1_001), ("/imu", 1_011),
+                                                        ("/imu", 1_021)]
+
+
+def test_inspect_complete(tmp_path: Path, ros_msgs) -> None:
+    path = tmp_path / "run.mcap"
+    _record(path, ros_msgs, compression="lz4")
+    info = inspect(path)
+    assert info.complete and info.error is None
+    assert info.profile == "ros2"
+    assert (info.start_ns, info.end_ns, info.duration_ns) == (1_001, 1_050, 49)
+    assert info.size_bytes == os.path.getsize(path)
+    assert info.compression == "lz4"
+    assert info.message_count == 9
+    assert {t: (i.type_name, i.message_count) for t, i in info.topics.items()} == {
+        "/chatter": ("std_msgs/msg/String", 5), "/chatter2": ("std_msgs/msg/String", 1),
+        "/imu": ("sensor_msgs/msg/Imu", 3)}
+    assert info.metadata["config"] == {"seed": "3", "algo": "trpo"}
+    assert "serialized_metadata" in info.metadata["rosbag2"]
+    assert info.attachments == ["ckpt.pt"]
+
+
+def test_rosbag2_metadata_record(tmp_path: Path, ros_msgs) -> None:
+    path = tmp_path / "run.mcap"
+    _record(path, ros_msgs, ros_distro="jazzy")
+    with open(path, "rb") as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == "rosbag2"]
+    assert len(records) == 1
+    meta = yaml.safe_load(records[0].metadata["serialized_metadata"])
+    # rosbag2_storage/include/rosbag2_storage/yaml.hpp (jazzy) BagMetadata fields
+    assert set(meta) >= {
+        "version", "storage_identifier", "duration", "starting_time", "message_count",
+        "topics_with_message_count", "relative_file_paths", "compression_format",
+        "compression_mode", "files", "custom_data", "ros_distro"}
+    assert meta["version"] == 9
+    assert meta["storage_identifier"] == "mcap"
+    assert meta["duration"] == {"nanoseconds": 49}
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": 1_001}
+    assert meta["message_count"] == 9
+    assert meta["relative_file_paths"] == ["run.mcap"]
+    assert meta["compression_format"] == "" and meta["compression_mode"] == ""
+    assert meta["files"] == [{"path": "run.mcap",
+                              "starting_time": {"nanoseconds_since_epoch": 1_001},
+                              "duration": {"nanoseconds": 49}, "message_count": 9}]
+    assert meta["custom_data"] == {"run": "r1"}
+    assert meta["ros_distro"] == "jazzy"
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert {n: t["message_count"] for n, t in topics.items()} == {
+        "/chatter": 5, "/chatter2": 1, "/imu": 3}
+    chatter = topics["/chatter"]["topic_metadata"]
+    assert chatter == {"name": "/chatter", "type": "std_msgs/msg/String",
+                       "serialization_format": "cdr",
+                       "offered_qos_profiles": [_qos()],
+                       "type_description_hash": "RIHS01_abc"}
+    assert topics["/imu"]["topic_metadata"]["type_description_hash"] == ""
+
+
+def test_finish_idempotent_and_closed(tmp_path: Path, ros_msgs) -> None:
+    serialize, String, _ = ros_msgs
+    path = tmp_path / "run.mcap"
+    rec = RunRecorder(path, compression="none")
+    cid = rec.add_channel("/a", "std_msgs/String", qos_profile_yaml())
+    rec.write(cid, serialize(String(data="x")), 5, 4)
+    rec.finish()
+    first = path.read_bytes()
+    rec.finish()
+    assert rec.finished and path.read_bytes() == first
+    with pytest.raises(RuntimeError):
+        rec.write(cid, b"", 6, 6)
+    assert inspect(path).complete
+
+
+def test_context_manager_finishes_on_error(tmp_path: Path, ros_msgs) -> None:
+    serialize, String, _ = ros_msgs
+    path = tmp_path / "run.mcap"
+    with pytest.raises(KeyError):
+        with RunRecorder(path) as rec:
+            cid = rec.add_channel("/a", "std_msgs/msg/String", qos_profile_yaml())
+            rec.write(cid, serialize(String(data="x")), 5, 4)
+            rec.write(cid + 99, b"", 6, 6)  # unknown channel
+    info = inspect(path)
+    assert info.complete and info.topics["/a"].message_count == 1
+
+
+def test_add_channel_validates(tmp_path: Path) -> None:
+    with RunRecorder(tmp_path / "run.mcap") as rec:
+        a = rec.add_channel("/a", "std_msgs/msg/String", qos_profile_yaml())
+        assert rec.add_channel("/a", "std_msgs/msg/String", qos_profile_yaml()) == a
+        with pytest.raises(ValueError):
+            rec.add_channel("/a", "std_msgs/msg/Header", qos_profile_yaml())
+        with pytest.raises(yaml.YAMLError):
+            rec.add_channel("/b", "std_msgs/msg/String", "- history: [unclosed")
+        with pytest.raises(ValueError):
+            rec.add_metadata("rosbag2", {})
+
+
+# --- crash safety --------------------------------------------------------------------------------
+
+def test_unflushed_copy_is_incomplete_and_recovers_flushed(tmp_path: Path, ros_msgs) -> None:
+    serialize, String, _ = ros_msgs
+    path = tmp_path / "live.mcap"
+    snap_before_flush = tmp_path / "before_flush.mcap"
+    snap = tmp_path / "crashed.mcap"
+    fixed = tmp_path / "fixed.mcap"
+    rec = RunRecorder(path, metadata={"config": {"seed": "1"}})
+    a = rec.add_channel("/a", "std_msgs/msg/String", qos_profile_yaml())
+    b = rec.add_channel("/b", "std_msgs/msg/String", qos_profile_yaml())
+    flushed = []
+    for i in range(7):
+        data = serialize(String(data=f"m{i}"))
+        rec.write(a if i % 2 else b, data, 100 + i, 99 + i)
+        flushed.append(("/a" if i % 2 else "/b", 100 + i, 99 + i, data))
+    shutil.copyfile(path, snap_before_flush)
+    rec.flush_and_fsync()
+    rec.add_attachment("ckpt", b"abc", "application/octet-stream", log_time_ns=1, create_time_ns=2)
+    for i in range(7, 10):  # not flushed: still in the open chunk when we "crash"
+        rec.write(a, serialize(String(data=f"m{i}")), 100 + i, 99 + i)
+    shutil.copyfile(path, snap)  # a crash now: no summary, no footer
+    rec.finish()
+
+    # before the flush the chunk existed only in memory
+    assert inspect(snap_before_flush).message_count == 0
+
+    info = inspect(snap)
+    assert not info.complete and info.error
+    assert {t: i.message_count for t, i in info.topics.items()} == {"/a": 3, "/b": 4}
+    assert (info.start_ns, info.end_ns) == (100, 106)
+    assert info.metadata == {"config": {"seed": "1"}}
+    with pytest.raises(IncompleteRecordingError):
+        list(iter_messages(snap))
+
+    report = recover(snap, fixed)
+    assert not report.input_complete and report.error
+    assert report.messages_per_topic == {"/a": 3, "/b": 4}
+    assert report.attachments == 1 and report.metadata_records == 1
+    fixed_info = inspect(fixed)
+    assert fixed_info.complete
+    assert {t: i.message_count for t, i in fixed_info.topics.items()} == {"/a": 3, "/b": 4}
+    assert fixed_info.metadata["config"] == {"seed": "1"}
+    assert fixed_info.attachments == ["ckpt"]
+    meta = yaml.safe_load(fixed_info.metadata["rosbag2"]["serialized_metadata"])
+    assert meta["message_count"] == 7
+    assert got_sorted(fixed) == sorted(flushed)
+    with open(fixed, "rb") as f:
+        reader = make_reader(f)
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
+        assert channels["/a"].metadata["offered_qos_profiles"] == qos_profile_yaml()
+        att = list(reader.iter_attachments())
+    assert [(x.name, x.data, x.log_time, x.create_time) for x in att] == [("ckpt", b"abc", 1, 2)]
+
+
+def got_sorted(path: Path) -> list[tuple[str, int, int, bytes]]:
+    return sorted((t, lt, pt, d) for t, _, lt, pt, d in iter_messages(path))
+
+
+def _many(path: Path, ros_msgs, n: int) -> list[tuple[str, int, int, bytes]]:
+    serialize, String, _ = ros_msgs
+    out = []
+    with RunRecorder(path, chunk_size=256) as rec:  # small chunks: several of them
+        cid = rec.add_channel("/a", "std_msgs/msg/String", qos_profile_yaml())
+        for i in range(n):
+            data = serialize(String(data=f"message number {i:04d}" * 3))
+            rec.write(cid, data, 1_000 + i, 1_000 + i)
+            out.append(("/a", 1_000 + i, 1_000 + i, data))
+    return out
+
+
+def test_truncated_before_summary(tmp_path: Path, ros_msgs) -> None:
+    path, cut, fixed = tmp_path / "full.mcap", tmp_path / "cut.mcap", tmp_path / "fixed.mcap"
+    written = _many(path, ros_msgs, 40)
+    with open(path, "rb") as f:
+        footer = next(r for r in StreamReader(f).records if isinstance(r, Footer))
+    data = path.read_bytes()
+    cut.write_bytes(data[:footer.summary_start])  # data section intact, summary/footer gone
+    info = inspect(cut)
+    assert not info.complete and info.topics["/a"].message_count == 40
+    report = recover(cut, fixed)
+    assert report.messages_per_topic == {"/a": 40} and not report.input_complete
+    assert inspect(fixed).complete
+    assert got_sorted(fixed) == sorted(written)
+
+
+def test_truncated_mid_chunk_keeps_whole_chunks(tmp_path: Path, ros_msgs) -> None:
+    path, cut, fixed = tmp_path / "full.mcap", tmp_path / "cut.mcap", tmp_path / "fixed.mcap"
+    written = _many(path, ros_msgs, 40)
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 4
+    victim = chunks[2]
+    cut_at = victim.chunk_start_offset + victim.chunk_length // 2
+    cut.write_bytes(path.read_bytes()[:cut_at])
+    expected = [w for w in written if w[1] < victim.message_start_time]
+    assert expected
+    info = inspect(cut)
+    assert not info.complete and info.error
+    assert info.topics["/a"].message_count == len(expected)
+    report = recover(cut, fixed)
+    assert report.messages_per_topic == {"/a": len(expected)}
+    assert got_sorted(fixed) == sorted(expected)
+
+
+def test_recover_complete_input(tmp_path: Path, ros_msgs) -> None:
+    path, fixed = tmp_path / "run.mcap", tmp_path / "fixed.mcap"
+    written = _record(path, ros_msgs)
+    report = recover(path, fixed)
+    assert report.input_complete and report.error is None
+    assert report.messages_per_topic == {"/chatter": 5, "/chatter2": 1, "/imu": 3}
+    assert report.metadata_records == 1 and report.attachments == 1
+    with open(fixed, "rb") as f:
+        names = [m.name for m in make_reader(f).iter_metadata()]
+    assert sorted(names) == ["config", "rosbag2"]  # rosbag2 record regenerated, not doubled
+    info = inspect(fixed)
+    meta = yaml.safe_load(info.metadata["rosbag2"]["serialized_metadata"])
+    assert meta["custom_data"] == {"run": "r1"}
+    assert got_sorted(fixed) == sorted(written)
+    with pytest.raises(ValueError):
+        recover(path, path)
+
+
+def test_inspect_garbage_never_raises(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    info = inspect(bad)
+    assert not info.complete and info.message_count == 0 and info.error
+
+
+def test_module_is_ros_free() -> None:
+    code = "import sys, espo_ros.recording; assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)

@@ -1,0 +1,173 @@
+"""The trainer end to end, in-process: determinism, learning, sample manipulation, I/O."""
+
+from __future__ import annotations
+
+import math
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from espo_ros.checkpoint import CheckpointError, load_checkpoint
+from espo_ros.config import ALGORITHMS, ConfigError, build_config
+from espo_ros.trainer import Trainer
+from espo_ros.vector_env import SafeVectorEnv
+
+SMALL = {"steps_per_epoch": 800, "num_envs": 4, "epochs": 3, "critic_iters": 2}
+
+
+def short_run(task: str = "SafetyHopperVelocity-v1", epochs: int = 3, **overrides):
+    cfg = build_config(task, overrides={**SMALL, "epochs": epochs, **overrides})
+    env = SafeVectorEnv(cfg.task, cfg.num_envs)
+    trainer = Trainer(cfg, env)
+    return trainer, trainer.train()
+
+
+def deterministic_part(rows):
+    return [{k: v for k, v in row.items() if not k.startswith("Time/")} for row in rows]
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_every_algorithm_runs_and_same_seed_gives_identical_metrics(algo: str) -> None:
+    _, first = short_run(algo=algo, epochs=2)
+    _, second = short_run(algo=algo, epochs=2)
+    assert deterministic_part(first) == deterministic_part(second)
+    assert all(row["Train/KL"] <= build_config(overrides={"algo": algo}).target_kl + 1e-6
+               for row in first if ALGORITHMS[algo].policy_step == "trpo")
+
+
+def test_different_seed_gives_different_metrics() -> None:
+    _, a = short_run(epochs=1, seed=0)
+    _, b = short_run(epochs=1, seed=1)
+    assert a[0]["Metrics/EpRet"] != b[0]["Metrics/EpRet"]
+
+
+def test_espo_improves_episode_return_on_hopper() -> None:
+    _, rows = short_run(epochs=6, steps_per_epoch=2000, num_envs=8, critic_iters=10)
+    returns = [row["Metrics/EpRet"] for row in rows]
+    assert np.mean(returns[-2:]) > 1.5 * returns[0], returns
+
+
+def test_espo_changes_sample_count_with_conflict_in_soft_region() -> None:
+    # cost_limit 0 with h+ = inf, h- = 0 puts every update in the soft region; the
+    # conflict signal alone then decides between X(1 + zeta+) and X(1 + zeta-).
+    _, rows = short_run(epochs=8, steps_per_epoch=1000, num_envs=8, cost_limit=0.0,
+                        h_plus=math.inf, h_minus=0.0, zeta_plus=0.5, zeta_minus=-0.4)
+    big, small = 8 * math.ceil(1000 * 1.5 / 8), 8 * math.ceil(1000 * 0.6 / 8)
+    for row in rows:
+        assert row["ESPO/Mode"] == "soft" and row["ESPO/SoftRegion"]
+        expected = big if row["ESPO/Conflict"] else small
+        assert row["ESPO/SamplesUsed"] == expected
+        assert row["ESPO/ToppedUp"] == bool(row["ESPO/Conflict"])
+    kinds = {row["ESPO/Conflict"] for row in rows}
+    assert kinds == {True, False}, "the run should see both conflicting and aligned updates"
+    assert rows[-1]["TotalEnvSteps"] == sum(row["ESPO/SamplesUsed"] for row in rows)
+
+
+def test_pcrpo_keeps_a_fixed_sample_count() -> None:
+    _, rows = short_run(algo="pcrpo", epochs=4, steps_per_epoch=1000, num_envs=8,
+                        cost_limit=0.0, h_plus=math.inf, h_minus=0.0)
+    assert {row["ESPO/SamplesUsed"] for row in rows} == {1000}
+
+
+def test_next_epoch_timing_sizes_the_following_update() -> None:
+    _, rows = short_run(epochs=6, steps_per_epoch=1000, num_envs=8, cost_limit=0.0,
+                        h_plus=math.inf, h_minus=0.0, zeta_plus=0.5, sample_timing="next_epoch")
+    assert rows[0]["ESPO/SamplesUsed"] == 600
+    for prev, row in zip(rows, rows[1:]):
+        assert row["ESPO/SamplesUsed"] == prev["ESPO/NextSamples"]
+        assert prev["ESPO/NextSamples"] == (1504 if prev["ESPO/Conflict"] else 600)
+    assert not any(row["ESPO/ToppedUp"] for row in rows)
+
+
+def test_safety_start_epoch_forces_reward_steps() -> None:
+    _, rows = short_run(epochs=2, cost_limit=0.0, h_plus=0.0, h_minus=0.0,
+                        safety_start_epoch=5)
+    assert [row["ESPO/Mode"] for row in rows] == ["reward", "reward"]
+
+
+@pytest.mark.parametrize("override, name", [
+    ({"zeta_minus": -1.0}, "zeta_minus"), ({"zeta_plus": -0.1}, "zeta_plus"),
+    ({"h_minus": 1.0}, "h_minus"), ({"h_plus": -1.0}, "h_plus"),
+    ({"x_r": 0.7, "x_c": 0.5}, "x_r"), ({"steps_per_epoch": 0}, "steps_per_epoch"),
+    ({"algo": "sac"}, "algorithm"), ({"bogus": 1}, "bogus"),
+])
+def test_invalid_settings_fail_naming_the_setting(override: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        build_config("SafetyHopperVelocity-v1", overrides=override)
+
+
+def test_presets_hold_the_paper_values() -> None:
+    reacher = build_config("SafetyReacher-v4")
+    assert (reacher.cost_limit, reacher.h_plus, reacher.h_minus) == (40.0, 0.0, -math.inf)
+    assert (reacher.zeta_plus, reacher.zeta_minus, reacher.gamma) == (0.1, -0.3, 0.995)
+    assert reacher.safety_start_epoch == 40 and reacher.steps_per_epoch == 16000
+    walker = build_config("SafetyWalker2d-v4")
+    assert walker.h_plus == math.inf and walker.zeta_minus == -0.5
+    hopper = build_config("SafetyHopperVelocity-v1", overrides={"epochs": 7})
+    assert (hopper.cost_limit, hopper.target_kl, hopper.steps_per_epoch) == (25.0, 0.01, 20000)
+    assert hopper.epochs == 7
+    assert build_config("SafetyHumanoidStandup-v4").cost_limit == 1400.0
+
+
+def test_checkpoint_roundtrip_and_resume(tmp_path: Path) -> None:
+    from espo_ros.run import resume_trainer, save_trainer
+
+    trainer, _ = short_run(epochs=2)
+    path = save_trainer(trainer, tmp_path / "ckpt.safetensors")
+    cfg = trainer.cfg
+    fresh = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    resume_trainer(fresh, path)
+    for a, b in zip(trainer.policy.parameters(), fresh.policy.parameters()):
+        torch.testing.assert_close(a, b)
+    # The normaliser is restored, then sees the fresh reset's observations once.
+    assert fresh.normalizer.count == pytest.approx(trainer.normalizer.count + cfg.num_envs)
+    assert (fresh.epoch, fresh.total_steps) == (2, trainer.total_steps)
+    fresh.train(epochs=1)
+    assert fresh.history[-1]["Train/Epoch"] == 2
+
+
+def test_pickled_checkpoint_is_refused(tmp_path: Path) -> None:
+    class Exploit:
+        def __reduce__(self):
+            return (Path(tmp_path / "pwned").touch, ())
+
+    evil = tmp_path / "evil.safetensors"
+    evil.write_bytes(pickle.dumps(Exploit()))
+    with pytest.raises(CheckpointError, match="pickle"):
+        load_checkpoint(evil)
+    torch.save({"x": torch.zeros(1)}, tmp_path / "torch.pt")
+    with pytest.raises(CheckpointError, match="pickle"):
+        load_checkpoint(tmp_path / "torch.pt")
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_cli_train_inprocess_writes_progress_and_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--no-record",
+           "--epochs", "2", "--steps-per-epoch", "400", "--num-envs", "4", "--out", str(out),
+           "--set", "critic_iters=1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "epoch    2/2" in done.stdout and "EpCost" in done.stdout
+    lines = (out / "progress.csv").read_text().splitlines()
+    assert lines[0].startswith("Train/Epoch,TotalEnvSteps,Metrics/EpRet,Metrics/EpCost")
+    assert len(lines) == 3
+    resumed = subprocess.run(
+        [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--no-record",
+         "--resume", str(out), "--epochs", "3"], capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    assert len((out / "progress.csv").read_text().splitlines()) == 4
+
+
+def test_cli_rejects_bad_setting_before_work(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "espo_ros.cli", "train", "--inprocess",
+                           "--set", "zeta_plus=-2", "--out", str(tmp_path / "x")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "zeta_plus" in done.stderr and "expected zeta_plus >= 0" in done.stderr
+    assert not (tmp_path / "x").exists()
