@@ -319,3 +319,18 @@ def build_config(task: str | None = None, config_file: str | Path | None = None,
     values["task"] = chosen_task
     values["preset"] = str(preset) if preset else ""
     return validate(TrainConfig(**values))
+
+
+def field_docs() -> dict[str, str]:
+    """The one-line docstring under each TrainConfig field (for ROS parameter descriptors)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(TrainConfig))
+    docs: dict[str, str] = {}
+    body = tree.body[0].body
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)):
+            docs[node.target.id] = str(nxt.value.value).strip()
+    return docs

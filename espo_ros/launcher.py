@@ -1,0 +1,147 @@
+"""``espo train`` in ROS mode: sim node(s), learner and recorder as separate processes.
+
+The Python counterpart of launch/train.launch.py for machines without ros2launch: the same
+executables with the same parameters, in an isolated ROS domain with localhost-only
+discovery. Ctrl-C is passed on; every wait is bounded; the exit code is the learner's.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from espo_ros.config import TrainConfig
+
+NAMESPACE = "/espo"
+STOP_TIMEOUT = 15.0
+
+
+def executable(name: str) -> list[str]:
+    """The installed executable that `ros2 run espo_ros <name>` runs, else its module."""
+    installed = Path(sys.prefix) / "lib" / "espo_ros" / name
+    if installed.exists():
+        return [str(installed)]
+    module = {"recorder_node": "espo_ros.recorder_node"}.get(name, f"{name}.{name}")
+    return [sys.executable, "-m", module]
+
+
+def split_envs(num_envs: int, sim_nodes: int) -> list[tuple[int, int]]:
+    """(num_envs, env_index_offset) per sim node; the first sims take any remainder."""
+    if sim_nodes < 1 or sim_nodes > num_envs:
+        raise ValueError(f"--sim-nodes {sim_nodes} is invalid: expected 1 <= sim-nodes <= "
+                         f"num_envs ({num_envs})")
+    base, extra = divmod(num_envs, sim_nodes)
+    out, offset = [], 0
+    for k in range(sim_nodes):
+        n = base + (1 if k < extra else 0)
+        out.append((n, offset))
+        offset += n
+    return out
+
+
+def sim_namespaces(sim_nodes: int) -> list[str]:
+    return [NAMESPACE] if sim_nodes == 1 else [f"{NAMESPACE}/sim{k}" for k in range(sim_nodes)]
+
+
+def ros_environment() -> dict[str, str]:
+    """This run's environment: its own ROS domain unless one is set, localhost discovery."""
+    env = dict(os.environ)
+    if not env.get("ROS_DOMAIN_ID"):
+        env["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 100))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
+                publish_clock: bool) -> list[str]:
+    return [*executable("sim_node"), "--ros-args", "-r", f"__ns:={namespace}",
+            "-p", f"task:={cfg.task}", "-p", f"num_envs:={num_envs}",
+            "-p", f"seed:={cfg.seed}", "-p", f"env_index_offset:={offset}",
+            "-p", f"publish_clock:={'true' if publish_clock else 'false'}",
+            "-p", "idle_timeout:=600.0"]
+
+
+def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
+                    step_timeout: float, resume: str | Path | None) -> list[str]:
+    cmd = [*executable("learner_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
+           "-p", f"config_file:={config_file}", "-p", f"run_dir:={run_dir}",
+           "-p", f"sim_namespaces:={yaml.safe_dump(namespaces, default_flow_style=True).strip()}",
+           "-p", f"step_timeout:={float(step_timeout)}"]
+    if resume:
+        from espo_ros.training import resolve_checkpoint
+        cmd += ["-p", f"resume:={resolve_checkpoint(resume)}"]
+    return cmd
+
+
+def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT) -> None:
+    """SIGINT (clean shutdown, files finished), then SIGTERM, then SIGKILL; all bounded."""
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            p.send_signal(sig)
+        deadline = time.monotonic() + wait
+        for p in alive:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None = None,
+                    sim_nodes: int = 1, record: bool = True, step_timeout: float = 10.0,
+                    recording_path: Path | None = None) -> int:
+    run_dir = Path(run_dir).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    layout = split_envs(cfg.num_envs, sim_nodes)
+    namespaces = sim_namespaces(sim_nodes)
+    env = ros_environment()
+    config_file = run_dir / "train_config.yaml"
+    config_file.write_text(yaml.safe_dump(
+        {k: v for k, v in cfg.to_dict().items() if k != "preset"}, sort_keys=False))
+    print(f"espo: training {cfg.algo} on {cfg.task} over ROS 2 (ROS_DOMAIN_ID="
+          f"{env['ROS_DOMAIN_ID']}, {sim_nodes} sim node(s), {cfg.num_envs} envs); "
+          f"run folder {run_dir}", flush=True)
+
+    helpers: list[subprocess.Popen] = []
+    logs = []
+    learner = None
+    try:
+        for k, ((n, offset), ns) in enumerate(zip(layout, namespaces)):
+            log = open(run_dir / f"sim{k}.log", "w")
+            logs.append(log)
+            helpers.append(subprocess.Popen(sim_command(cfg, ns, n, offset, k == 0), env=env,
+                                            stdout=log, stderr=subprocess.STDOUT))
+        if record:
+            from espo_ros.recording_launch import recorder_command
+
+            path = recording_path or run_dir / f"{run_dir.name}.mcap"
+            log = open(run_dir / "recorder.log", "w")
+            logs.append(log)
+            helpers.append(subprocess.Popen(recorder_command(cfg, path, namespaces, run_dir),
+                                            env=env, stdout=log, stderr=subprocess.STDOUT))
+        learner = subprocess.Popen(
+            learner_command(config_file, run_dir, namespaces, step_timeout, resume), env=env)
+        code = learner.wait()
+    except KeyboardInterrupt:
+        # The terminal sent SIGINT to the whole group; give the learner time to finish.
+        code = 130
+        if learner is not None:
+            stop([learner])
+    finally:
+        stop(helpers)
+        for log in logs:
+            log.close()
+    if code not in (0, 130):
+        print(f"espo: learner exited with status {code}; sim logs in {run_dir}",
+              file=sys.stderr)
+    return code

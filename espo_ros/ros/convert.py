@@ -1,0 +1,89 @@
+"""Conversion between the library's arrays and espo_msgs messages.
+
+float64[] fields are filled from array.array buffers: the generated setters accept those
+without a per-element check, which keeps conversion off the per-step critical path.
+"""
+
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
+
+from espo_ros.vector_env import VectorStep
+
+
+def f64(values: np.ndarray) -> array.array:
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
+def step_to_msg(step: VectorStep, step_index: int, sim_id: str) -> StepBatch:
+    msg = StepBatch()
+    msg.sim_id = sim_id
+    msg.step_index = step_index
+    msg.num_envs, msg.obs_dim = step.observations.shape
+    msg.observations = f64(step.observations)
+    msg.rewards = f64(step.rewards)
+    msg.costs = f64(step.costs)
+    msg.terminated = step.terminated.tolist()
+    msg.truncated = step.truncated.tolist()
+    ids = sorted(step.final_observations)
+    msg.final_env_ids = array.array("I", ids)
+    if ids:
+        msg.final_observations = f64(np.stack([step.final_observations[i] for i in ids]))
+    msg.clipped_actions = step.clipped_actions
+    return msg
+
+
+def msg_to_step(msg: StepBatch) -> VectorStep:
+    n, d = msg.num_envs, msg.obs_dim
+    obs = np.frombuffer(msg.observations, dtype=np.float64).reshape(n, d).copy()
+    finals_flat = np.frombuffer(msg.final_observations, dtype=np.float64).reshape(-1, d)
+    finals = {int(i): finals_flat[k].copy() for k, i in enumerate(msg.final_env_ids)}
+    return VectorStep(
+        observations=obs,
+        rewards=np.frombuffer(msg.rewards, dtype=np.float64).copy(),
+        costs=np.frombuffer(msg.costs, dtype=np.float64).copy(),
+        terminated=np.asarray(msg.terminated, dtype=bool),
+        truncated=np.asarray(msg.truncated, dtype=bool),
+        final_observations=finals,
+        clipped_actions=int(msg.clipped_actions),
+    )
+
+
+def command_msg(actions: np.ndarray, step_index: int) -> CommandBatch:
+    msg = CommandBatch()
+    msg.step_index = step_index
+    msg.num_envs, msg.act_dim = actions.shape
+    msg.actions = f64(actions)
+    return msg
+
+
+def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
+                  act_dim: int) -> str | None:
+    """Why a command must be rejected, or None if it is valid."""
+    if msg.step_index != expected_step:
+        return (f"wrong step index {msg.step_index}: expected {expected_step} "
+                "(one command per step, in order)")
+    if msg.num_envs != num_envs or msg.act_dim != act_dim:
+        return (f"wrong shape num_envs={msg.num_envs} act_dim={msg.act_dim}: expected "
+                f"num_envs={num_envs} act_dim={act_dim}")
+    if len(msg.actions) != num_envs * act_dim:
+        return (f"wrong length {len(msg.actions)} of actions: expected "
+                f"num_envs*act_dim = {num_envs * act_dim}")
+    actions = np.frombuffer(msg.actions, dtype=np.float64)
+    if not np.all(np.isfinite(actions)):
+        bad = int(np.count_nonzero(~np.isfinite(actions)))
+        return f"{bad} non-finite action value(s) (NaN or inf): expected finite numbers"
+    return None
+
+
+def spec_to_dict(msg: EnvSpec) -> dict:
+    return {"task": msg.task, "sim_id": msg.sim_id, "num_envs": msg.num_envs,
+            "obs_dim": msg.obs_dim, "act_dim": msg.act_dim,
+            "action_low": np.asarray(msg.action_low), "action_high": np.asarray(msg.action_high),
+            "dt": msg.dt, "max_episode_steps": msg.max_episode_steps,
+            "env_index_offset": msg.env_index_offset}

@@ -1,0 +1,191 @@
+"""learner_node: runs the espo trainer with sim nodes as its environments.
+
+Every TrainConfig setting is a ROS parameter of the same name (``espo train --set`` and the
+YAML presets use the same names). Publishes learner/stats (UpdateStats, one per update) and
+learner/policy (PolicyCheckpoint, latched). Exits non-zero with a clear message when a sim
+stops answering within step_timeout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+
+import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
+import rclpy
+from espo_msgs.msg import PolicyCheckpoint, UpdateStats
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from espo_ros.checkpoint import FORMAT, encode_checkpoint
+from espo_ros.config import (CONFIG_FIELDS, DEFAULT_TASK, ConfigError, TrainConfig,
+                             build_config, field_docs)
+from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
+from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
+from espo_ros.run import RunFolder, default_run_name
+from espo_ros.trainer import Metrics, Trainer
+from espo_ros.training import run_training
+
+EXIT_SIM_TIMEOUT = 3
+
+
+def stats_msg(row: Metrics) -> UpdateStats:
+    msg = UpdateStats()
+    msg.epoch = int(row["Train/Epoch"])
+    msg.mode = str(row["ESPO/Mode"])
+    msg.conflict_cosine = float(row["ESPO/ConflictCosine"])
+    msg.samples_used = int(row["ESPO/SamplesUsed"])
+    msg.next_samples = int(row["ESPO/NextSamples"])
+    msg.topped_up = bool(row["ESPO/ToppedUp"])
+    msg.ep_ret = float(row["Metrics/EpRet"])
+    msg.ep_cost = float(row["Metrics/EpCost"])
+    msg.ep_len = float(row["Metrics/EpLen"])
+    msg.kl = float(row["Train/KL"])
+    msg.total_env_steps = int(row["TotalEnvSteps"])
+    numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
+    msg.keys = [k for k, _ in numeric]
+    msg.values = [float(v) for _, v in numeric]
+    return msg
+
+
+def policy_tensors(trainer: Trainer) -> dict:
+    """What deployment and `espo eval` need: the policy and the observation normaliser."""
+    return {k: v for k, v in trainer.state_tensors().items()
+            if k.startswith(("policy.", "normalizer."))}
+
+
+class LearnerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("learner_node")
+        fixed = dict(read_only=True)
+        self.declare_parameter("config_file", "", ParameterDescriptor(
+            description="YAML file of setting overrides (as espo train --config)", **fixed))
+        self.declare_parameter("run_dir", "", ParameterDescriptor(
+            description="run folder for progress.csv and checkpoints (default runs/<name>)",
+            **fixed))
+        self.declare_parameter("resume", "", ParameterDescriptor(
+            description="checkpoint to continue from", **fixed))
+        self.declare_parameter("sim_namespaces", [self.get_namespace()], ParameterDescriptor(
+            description="namespaces of the sim nodes whose envs this learner uses", **fixed))
+        self.declare_parameter("step_timeout", 10.0, ParameterDescriptor(
+            description="seconds to wait for a sim's answer before failing", **fixed))
+        self.declare_parameter("connect_timeout", 30.0, ParameterDescriptor(
+            description="seconds to wait for the sim nodes at start", **fixed))
+        self.cfg = self._read_config()
+        self.stats_pub = self.create_publisher(UpdateStats, "learner/stats", STATS_QOS)
+        self.policy_pub = self.create_publisher(PolicyCheckpoint, "learner/policy",
+                                                LATCHED_QOS)
+
+    def param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _read_config(self) -> TrainConfig:
+        """Preset of the task, then config_file, then every parameter given on the command line."""
+        docs = field_docs()
+        self.declare_parameter("task", DEFAULT_TASK, ParameterDescriptor(
+            description=docs["task"], read_only=True))
+        task = self.param("task")
+        config_file = self.param("config_file") or None
+        base = build_config(task, config_file)
+        values = {}
+        for name in CONFIG_FIELDS:
+            if name in ("task", "preset"):
+                continue
+            default = getattr(base, name)
+            default = list(default) if isinstance(default, tuple) else default
+            # dynamic typing: "-p cost_limit:=25" arrives as an int; build_config coerces.
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=docs.get(name, ""), read_only=True, dynamic_typing=True))
+            values[name] = self.param(name)
+        return build_config(task, config_file, values)
+
+    def publish_update(self, row: Metrics) -> None:
+        self.stats_pub.publish(stats_msg(row))
+
+    def publish_policy(self, trainer: Trainer) -> None:
+        msg = PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT)
+        meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
+                "total_steps": trainer.total_steps}
+        msg.data = encode_checkpoint(policy_tensors(trainer), meta)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.policy_pub.publish(msg)
+
+    def flush_publishers(self, timeout: float = 5.0) -> None:
+        """Waits (bounded) until subscribers such as the recorder have the last messages."""
+        from rclpy.duration import Duration
+
+        for pub in (self.stats_pub, self.policy_pub):
+            pub.wait_for_all_acked(Duration(seconds=timeout))
+
+
+def run(node: LearnerNode) -> int:
+    cfg = node.cfg
+    log = node.get_logger()
+    env = RemoteVectorEnv(node, list(node.param("sim_namespaces")),
+                          step_timeout=float(node.param("step_timeout")),
+                          connect_timeout=float(node.param("connect_timeout")))
+    if env.task != cfg.task or env.num_envs != cfg.num_envs:
+        raise SimMismatchError(
+            f"the sims run {env.task} with {env.num_envs} envs in total, but the learner is "
+            f"configured for {cfg.task} with num_envs={cfg.num_envs}")
+    run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
+    resume = node.param("resume") or None
+    trainer = Trainer(cfg, env)
+    folder = RunFolder(run_dir, cfg, resume=resume is not None)
+    log.info(f"training {cfg.algo} on {cfg.task} with {env.num_envs} envs from "
+             f"{len(env.links)} sim node(s); run folder {run_dir}")
+
+    def after_update(row: Metrics) -> None:
+        node.publish_update(row)
+        node.publish_policy(trainer)
+
+    try:
+        run_training(trainer, folder, resume, extra_callbacks=[after_update])
+    finally:
+        node.flush_publishers()
+    log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
+    return 0
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else args
+    if any(a in ("-h", "--help") for a in argv[1:]):
+        argparse.ArgumentParser(
+            prog="learner_node", description=__doc__,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            epilog="parameters: config_file, run_dir, resume, sim_namespaces, step_timeout, "
+                   "connect_timeout, and every setting listed by the TrainConfig "
+                   f"({', '.join(k for k in CONFIG_FIELDS if k != 'preset')})").print_help()
+        return 0
+    rclpy.init(args=argv)
+    node = None
+    executor = SingleThreadedExecutor()
+    code = 0
+    try:
+        node = LearnerNode()
+        executor.add_node(node)
+        # The executor delivers messages on its own thread; the epoch loop runs here.
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        code = run(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    except SimTimeoutError as err:
+        print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
+        code = EXIT_SIM_TIMEOUT
+    except (SimMismatchError, ConfigError, ValueError) as err:
+        print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+# One vector step of all envs of a sim node (sim/transitions); matched by step_index.
+std_msgs/Header header           # stamp = sim time after the step
+string sim_id                    # id of the sim node that produced the step
+uint64 step_index                # index of the command this step answers
+uint32 num_envs                  # number of environments
+uint32 obs_dim                   # observation size of one environment
+float64[] observations           # next observations, num_envs*obs_dim, row-major
+float64[] rewards                # reward per env (len num_envs)
+float64[] costs                  # safety cost per env (len num_envs)
+bool[] terminated                # episode ended by the MDP (len num_envs)
+bool[] truncated                 # episode ended by the time limit (len num_envs)
+uint32[] final_env_ids           # envs that just reset (auto-reset)
+float64[] final_observations     # their last observations, len(final_env_ids)*obs_dim
+uint32 clipped_actions           # number of action entries clipped to the bounds

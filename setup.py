@@ -1,0 +1,35 @@
+"""ament_python package espo_ros (the library, the nodes and the ``espo`` CLI)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'espo_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(
+        include=['espo_ros', 'espo_ros.*', 'sim_node', 'sim_node.*',
+                 'learner_node', 'learner_node.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.py'))),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='espo_ros maintainers',
+    maintainer_email='espo@example.com',
+    description='ROS 2 node-based safe reinforcement learning stack (ESPO)',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [
+            'espo = espo_ros.cli:main',
+            'sim_node = sim_node.sim_node:main',
+            'learner_node = learner_node.learner_node:main',
+            'recorder_node = espo_ros.recorder_node:main',
+        ],
+    },
+)

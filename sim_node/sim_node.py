@@ -1,0 +1,205 @@
+"""sim_node: N copies of a safe MuJoCo task, stepped in lockstep with a learner over ROS 2.
+
+Topics (relative to the node's namespace, /espo by default):
+  sim/spec (EnvSpec, latched), sim/transitions (StepBatch), learner/command (CommandBatch, in),
+  sim/reset (Reset service), /clock (sim time, never rewound), /diagnostics (rejections).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
+from espo_msgs.srv import Reset
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from espo_ros.ros.convert import check_command, f64, step_to_msg
+from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
+from espo_ros.tasks import TASKS, task_spec
+from espo_ros.vector_env import SafeVectorEnv
+
+
+@dataclass(frozen=True)
+class SimParams:
+    task: str
+    num_envs: int
+    seed: int
+    env_index_offset: int
+    publish_clock: bool
+    idle_timeout: float
+
+
+def time_msg(seconds: float) -> Time:
+    sec = int(seconds)
+    return Time(sec=sec, nanosec=int(round((seconds - sec) * 1e9)) % 1_000_000_000)
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim_node")
+        self.params = self._read_params()
+        self.env = SafeVectorEnv(self.params.task, self.params.num_envs,
+                                 self.params.env_index_offset)
+        self.sim_id = self.get_namespace().rstrip("/") + "/" + self.get_name()
+        self.next_step = 0  # the index the next command must carry; never rewinds
+        self.sim_time = 0.0  # advances by dt per vector step, across resets
+        self.rejected = 0
+        self.clipped_total = 0
+        self.last_seed = self.params.seed
+        self.env.reset(self.params.seed)
+
+        self.spec_pub = self.create_publisher(EnvSpec, "sim/spec", LATCHED_QOS)
+        self.step_pub = self.create_publisher(StepBatch, "sim/transitions", STEP_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.clock_pub = (self.create_publisher(Clock, "/clock", 10)
+                          if self.params.publish_clock else None)
+        self.create_subscription(CommandBatch, "learner/command", self.on_command, STEP_QOS)
+        self.create_service(Reset, "sim/reset", self.on_reset)
+        self.last_command_ns = self.get_clock().now().nanoseconds
+        if self.params.idle_timeout > 0:
+            self.create_timer(1.0, self.check_idle)
+        self.publish_spec()
+        self.get_logger().info(
+            f"{self.params.task} x{self.params.num_envs} (envs "
+            f"{self.params.env_index_offset}..{self.params.env_index_offset + self.params.num_envs - 1}) "
+            f"ready; waiting for commands on {self.resolve_topic_name('learner/command')}")
+
+    def _read_params(self) -> SimParams:
+        def declare(name, default, description, **ranges):
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=description, read_only=True, **ranges))
+            return self.get_parameter(name).value
+
+        task = declare("task", "SafetyHopperVelocity-v1",
+                       f"safe task, one of: {', '.join(TASKS)}")
+        num_envs = declare("num_envs", 8, "environments stepped per message",
+                           integer_range=[IntegerRange(from_value=1, to_value=4096, step=1)])
+        seed = declare("seed", 0, "env i is seeded with seed + env_index_offset + i")
+        offset = declare("env_index_offset", 0, "global index of this node's first env",
+                         integer_range=[IntegerRange(from_value=0, to_value=1 << 30, step=1)])
+        clock = declare("publish_clock", True, "publish /clock (only one sim should)")
+        idle = declare("idle_timeout", 0.0,
+                       "shut down after this many seconds without a command (0: never)",
+                       floating_point_range=[FloatingPointRange(
+                           from_value=0.0, to_value=1e9, step=0.0)])
+        task_spec(task)  # unknown task: fail now, with the known names
+        return SimParams(task, int(num_envs), int(seed), int(offset), bool(clock),
+                         float(idle))
+
+    # ---------------------------------------------------------------- messages
+    def publish_spec(self) -> None:
+        spec = self.env.spec
+        msg = EnvSpec()
+        msg.header.stamp = time_msg(self.sim_time)
+        msg.task, msg.sim_id = self.params.task, self.sim_id
+        msg.num_envs, msg.obs_dim, msg.act_dim = (self.env.num_envs, self.env.obs_dim,
+                                                  self.env.act_dim)
+        msg.action_low, msg.action_high = f64(self.env.action_low), f64(self.env.action_high)
+        msg.dt, msg.max_episode_steps = self.env.dt, self.env.max_episode_steps
+        msg.cost_limit_hint = spec.default_cost_limit
+        msg.seed, msg.env_index_offset = self.last_seed, self.params.env_index_offset
+        msg.cost_description = spec.cost_description
+        self.spec_pub.publish(msg)
+
+    def reject(self, reason: str, step_index: int) -> None:
+        self.rejected += 1
+        self.get_logger().warn(f"rejected command for step {step_index}: {reason}")
+        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=f"{self.sim_id}: command",
+                                  message=reason, hardware_id=self.sim_id)
+        status.values = [KeyValue(key="step_index", value=str(step_index)),
+                         KeyValue(key="expected_step_index", value=str(self.next_step)),
+                         KeyValue(key="rejected_total", value=str(self.rejected))]
+        diag = DiagnosticArray(status=[status])
+        diag.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(diag)
+
+    def on_command(self, msg: CommandBatch) -> None:
+        self.last_command_ns = self.get_clock().now().nanoseconds
+        problem = check_command(msg, self.next_step, self.env.num_envs, self.env.act_dim)
+        if problem is not None:
+            self.reject(problem, msg.step_index)
+            return
+        actions = np.frombuffer(msg.actions, dtype=np.float64).reshape(
+            self.env.num_envs, self.env.act_dim)
+        step = self.env.step(actions)
+        self.sim_time += self.env.dt
+        if step.clipped_actions:
+            self.clipped_total += step.clipped_actions
+        out = step_to_msg(step, msg.step_index, self.sim_id)
+        out.header.stamp = time_msg(self.sim_time)
+        self.next_step += 1
+        self.step_pub.publish(out)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=out.header.stamp))
+
+    def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
+        # simulation_interfaces-like "reset all": state resets, time and step index go on.
+        obs = self.env.reset(int(request.seed))
+        self.last_seed = int(request.seed)
+        self.publish_spec()
+        response.success = True
+        response.message = (f"reset {self.env.num_envs} envs with seed {request.seed} "
+                            f"(+ {self.params.env_index_offset} + i)")
+        response.next_step_index = self.next_step
+        response.observations = f64(obs)
+        self.last_command_ns = self.get_clock().now().nanoseconds
+        return response
+
+    def check_idle(self) -> None:
+        idle = (self.get_clock().now().nanoseconds - self.last_command_ns) / 1e9
+        if idle > self.params.idle_timeout:
+            self.get_logger().error(
+                f"no command for {idle:.1f} s (idle_timeout {self.params.idle_timeout} s); "
+                "shutting down")
+            raise SystemExit(4)
+
+    def destroy_node(self) -> None:
+        if self.rejected or self.clipped_total:
+            self.get_logger().info(f"rejected commands: {self.rejected}, clipped action "
+                                   f"values: {self.clipped_total}")
+        self.env.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else args
+    if any(a in ("-h", "--help") for a in argv[1:]):
+        argparse.ArgumentParser(
+            prog="sim_node", description=__doc__,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            epilog="parameters (--ros-args -p NAME:=VALUE or --params-file FILE): task, "
+                   "num_envs, seed, env_index_offset, publish_clock, idle_timeout").print_help()
+        return 0
+    rclpy.init(args=argv)
+    code = 0
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    except ValueError as err:  # bad parameter
+        print(f"sim_node: error: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""Shared fixtures: every test session gets its own ROS domain with localhost discovery."""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+# Before anything imports rclpy: a domain of this run's own, nothing leaves the machine.
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+os.environ["PYTHONUNBUFFERED"] = "1"
+
+
+def node_executable(name: str) -> str:
+    """The installed executable (what `ros2 run espo_ros <name>` runs)."""
+    path = Path(sys.prefix) / "lib" / "espo_ros" / name
+    assert path.exists(), f"{path} missing: run `make setup`"
+    return str(path)
+
+
+class Proc:
+    """A child process whose output is collected on a thread (never blocks the test)."""
+
+    def __init__(self, cmd: list[str], cwd: Path | None = None):
+        self.cmd = cmd
+        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                      text=True, cwd=cwd, env=dict(os.environ))
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.popen.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_for(self, text: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in line for line in self.lines):
+                return
+            if self.popen.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not seen within {timeout} s from {self.cmd[0]}:\n"
+                             f"{self.output[-3000:]}")
+
+    def wait(self, timeout: float) -> int:
+        code = self.popen.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return code
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(2)
+            try:
+                self.popen.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout=5)
+
+
+@pytest.fixture
+def procs():
+    """Start processes with procs(cmd); all are stopped at the end of the test."""
+    started: list[Proc] = []
+
+    def start(cmd: list[str], cwd: Path | None = None) -> Proc:
+        proc = Proc(cmd, cwd)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.stop()
+
+
+@pytest.fixture
+def ros_node():
+    """An rclpy node in this test process, spun on a background executor."""
+    import espo_ros.ros  # noqa: F401
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f"test_probe_{os.getpid()}", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield node
+    executor.shutdown(timeout_sec=2)
+    node.destroy_node()
+    rclpy.shutdown(context=context)

@@ -1,0 +1,171 @@
+"""sim_node and learner_node as real processes over real DDS (this session's own domain)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import node_executable
+
+SMALL = ["-p", "steps_per_epoch:=800", "-p", "critic_iters:=2"]
+
+
+def sim_cmd(ns: str, num_envs: int = 4, *extra: str) -> list[str]:
+    return [node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
+            "-p", "task:=SafetyHopperVelocity-v1", "-p", f"num_envs:={num_envs}", *extra]
+
+
+def learner_cmd(ns: str, run_dir: Path, num_envs: int = 4, epochs: int = 2,
+                *extra: str) -> list[str]:
+    return [node_executable("learner_node"), "--ros-args", "-r", f"__ns:={ns}",
+            "-p", "task:=SafetyHopperVelocity-v1", "-p", f"num_envs:={num_envs}",
+            "-p", f"epochs:={epochs}", "-p", f"run_dir:={run_dir}", *SMALL, *extra]
+
+
+def read_progress(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in row.items() if not k.startswith("Time/")}
+                for row in csv.DictReader(f)]
+
+
+def test_installed_layout_is_what_ros2_run_executes() -> None:
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    assert Path(get_package_prefix("espo_ros")) == Path(sys.prefix)
+    share = Path(get_package_share_directory("espo_ros"))
+    assert (share / "package.xml").exists()
+    for exe in ("sim_node", "learner_node", "recorder_node"):
+        path = Path(get_package_prefix("espo_ros")) / "lib" / "espo_ros" / exe
+        assert os.access(path, os.X_OK), path
+    done = subprocess.run([node_executable("sim_node"), "--help"], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and "num_envs" in done.stdout
+
+
+def test_nodes_train_with_one_stats_message_per_update(procs, ros_node, tmp_path) -> None:
+    from espo_msgs.msg import UpdateStats
+
+    from espo_ros.ros.qos import STATS_QOS
+
+    received: list[UpdateStats] = []
+    ros_node.create_subscription(UpdateStats, "/t_stats/learner/stats", received.append,
+                                 STATS_QOS)
+    procs(sim_cmd("/t_stats", 8))
+    # Every update in the soft region (b = 0, h+ = inf): conflict alone sets the count.
+    learner = procs(learner_cmd("/t_stats", tmp_path, 8, 5, "-p", "cost_limit:=0.0",
+                                "-p", "h_plus:=.inf", "-p", "h_minus:=0.0",
+                                "-p", "zeta_plus:=0.5"))
+    assert learner.wait(timeout=180) == 0, learner.output
+    deadline = time.monotonic() + 10
+    while len(received) < 5 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert [m.epoch for m in received] == [0, 1, 2, 3, 4]
+    for msg in received:
+        assert msg.mode == "soft"
+        conflict = msg.conflict_cosine < 0
+        assert msg.samples_used == (1200 if conflict else 480), (msg.samples_used, conflict)
+        assert msg.topped_up == conflict
+        values = dict(zip(msg.keys, msg.values))
+        assert values["ESPO/SamplesUsed"] == msg.samples_used
+    assert len(read_progress(tmp_path / "progress.csv")) == 5
+
+
+def run_espo_train(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs", "3",
+           "--steps-per-epoch", "800", "--num-envs", "4", "--set", "critic_iters=2",
+           "--out", str(out), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("sim_nodes", [1, 2])
+def test_ros_mode_equals_inprocess(tmp_path: Path, sim_nodes: int) -> None:
+    ros = run_espo_train(tmp_path / "ros", "--sim-nodes", str(sim_nodes))
+    assert ros.returncode == 0, ros.stdout + ros.stderr
+    assert "epoch    3/3" in ros.stdout
+    local = run_espo_train(tmp_path / "local", "--inprocess")
+    assert local.returncode == 0, local.stderr
+    # Lockstep and seeded envs make the transport exact: identical metrics, bit for bit.
+    assert read_progress(tmp_path / "ros" / "progress.csv") == \
+        read_progress(tmp_path / "local" / "progress.csv")
+
+
+def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from espo_msgs.msg import CommandBatch
+
+    from espo_ros.ros.qos import STEP_QOS
+
+    diagnostics: list[str] = []
+    lock = threading.Lock()
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        with lock:
+            diagnostics.extend(s.message for s in msg.status if "/t_bad/" in s.name)
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    pub = ros_node.create_publisher(CommandBatch, "/t_bad/learner/command", STEP_QOS)
+    sim = procs(sim_cmd("/t_bad", 4))
+    sim.wait_for("ready", timeout=60)
+    deadline = time.monotonic() + 20
+    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    act_dim = 3  # Hopper
+    bad = [
+        CommandBatch(step_index=7, num_envs=4, act_dim=act_dim, actions=[0.0] * 12),
+        CommandBatch(step_index=0, num_envs=4, act_dim=act_dim, actions=[0.0] * 5),
+        CommandBatch(step_index=0, num_envs=4, act_dim=act_dim,
+                     actions=[0.0] * 11 + [math.nan]),
+    ]
+    for msg in bad:
+        pub.publish(msg)
+    deadline = time.monotonic() + 20
+    while len(diagnostics) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    with lock:
+        assert len(diagnostics) == 3, diagnostics
+        assert "wrong step index 7: expected 0" in diagnostics[0]
+        assert "wrong length 5" in diagnostics[1] and "expected" in diagnostics[1]
+        assert "non-finite" in diagnostics[2]
+    sim.wait_for("rejected command for step 7", timeout=10)
+    # The same sim then serves a real learner to the end.
+    learner = procs(learner_cmd("/t_bad", tmp_path, 4, 2))
+    assert learner.wait(timeout=180) == 0, learner.output
+    assert len(read_progress(tmp_path / "progress.csv")) == 2
+
+
+def test_learner_stops_with_clear_error_when_sim_dies(procs, tmp_path) -> None:
+    sim = procs(sim_cmd("/t_kill", 4))
+    learner = procs(learner_cmd("/t_kill", tmp_path, 4, 50, "-p", "step_timeout:=3.0"))
+    learner.wait_for("epoch    1/50", timeout=120)
+    sim.popen.send_signal(signal.SIGKILL)
+    killed_at = time.monotonic()
+    code = learner.wait(timeout=60)
+    elapsed = time.monotonic() - killed_at
+    assert code == 3, learner.output
+    assert "stopped answering" in learner.output and "/t_kill" in learner.output
+    assert elapsed < 3.0 + 15.0  # the step timeout plus shutdown, never a hang
+    # What was recorded before the failure is kept.
+    assert len(read_progress(tmp_path / "progress.csv")) >= 1
+
+
+def test_learner_without_sim_times_out_naming_the_namespace(procs, tmp_path) -> None:
+    learner = procs(learner_cmd("/t_nosim", tmp_path, 4, 1, "-p", "connect_timeout:=2.0"))
+    assert learner.wait(timeout=60) == 3
+    assert "no EnvSpec" in learner.output and "/t_nosim" in learner.output
+
+
+def test_learner_rejects_mismatched_num_envs(procs, tmp_path) -> None:
+    procs(sim_cmd("/t_mismatch", 4))
+    learner = procs(learner_cmd("/t_mismatch", tmp_path, 6, 1))
+    assert learner.wait(timeout=60) == 2
+    assert "num_envs=6" in learner.output
