@@ -74,6 +74,108 @@ def cmd_train(args: argparse.Namespace) -> int:
                      record=not args.no_record, step_timeout=args.step_timeout)
 
 
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024
+    return f"{n} B"
+
+
+def _stamp(ns: int) -> str:
+    import time as _time
+
+    return (_time.strftime("%b %d %Y %H:%M:%S", _time.localtime(ns / 1e9))
+            + f".{(ns // 1_000_000) % 1000:03d} ({ns / 1e9:.9f})")
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """What `ros2 bag info` shows, plus the run's summary."""
+    from espo_ros.recording import inspect
+
+    info = inspect(args.file)
+    if not info.profile and not info.topics:
+        raise ValueError(f"{args.file} is not a readable MCAP file ({info.error})")
+    print(f"Files:             {args.file}")
+    print(f"Bag size:          {_size(info.size_bytes)}")
+    print("Storage id:        mcap")
+    print(f"Duration:          {info.duration_ns / 1e9:.9f}s")
+    print(f"Start:             {_stamp(info.start_ns)}")
+    print(f"End:               {_stamp(info.end_ns)}")
+    print(f"Messages:          {info.message_count}")
+    print(f"Compression:       {info.compression or 'none'}")
+    lines = [f"Topic: {t} | Type: {ti.type_name} | Count: {ti.message_count} | "
+             "Serialization Format: cdr" for t, ti in sorted(info.topics.items())]
+    for i, line in enumerate(lines):
+        print(("Topic information: " if i == 0 else " " * 19) + line)
+    if not info.complete:
+        print(f"\nINCOMPLETE: {args.file} has no summary/footer (recorder killed?); counts "
+              f"come from a scan. Fix it with: espo recover {args.file} -o FIXED.mcap")
+        return 1
+    from espo_ros.report import load_run, summary
+
+    try:
+        s = summary(load_run(args.file))
+    except ValueError as err:
+        print(f"\nRun: no training summary ({err})")
+        return 0
+    ok = "within" if s["cost_ok"] else "ABOVE"
+    print(f"\nRun:               {s['task']} / {s['algo']} / seed {s['seed']} "
+          f"({s['transport']})")
+    print(f"Updates:           {s['epochs_done']} of {s['epochs_planned']}; "
+          f"total samples {s['total_env_steps']}; top-ups {s['top_ups']}; "
+          f"modes {s['mode_counts']}")
+    print(f"Final EpRet:       {s['final_ep_ret']:.2f}")
+    print(f"Final EpCost:      {s['final_ep_cost']:.2f} ({ok} the limit {s['cost_limit']:g})")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from espo_ros.report import write_report
+
+    out = Path(args.out or "report")
+    write_report([Path(p) for p in args.files], out)
+    print((out / "report.txt").read_text())
+    print(f"espo report: wrote {out}/ (report.txt, progress.csv per run, PNG plots)")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from espo_ros.playback import evaluate
+
+    result = evaluate(args.file, episodes=args.episodes, seed=args.seed,
+                      deterministic=not args.stochastic)
+    for i, (r, c, n) in enumerate(zip(result.returns, result.costs, result.lengths)):
+        print(f"episode {i + 1:3d}: EpRet {r:9.2f}  EpCost {c:8.2f}  EpLen {n}")
+    ok = "within" if result.mean_cost <= result.cost_limit else "ABOVE"
+    print(f"mean over {len(result.returns)}: EpRet {result.mean_return:.2f}  EpCost "
+          f"{result.mean_cost:.2f} ({ok} the limit {result.cost_limit:g})")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from espo_ros.playback import replay
+
+    replay(args.file, rate=args.rate, topics=args.topics, loop=args.loop,
+           wait_for_subscribers=args.wait)
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from espo_ros.recording import recover
+
+    if Path(args.output).resolve() == Path(args.file).resolve():
+        raise ValueError("-o must name a new file: the damaged input is kept as it is")
+    report = recover(args.file, args.output)
+    state = "was complete" if report.input_complete else f"was damaged ({report.error})"
+    print(f"espo recover: {args.file} {state}; wrote {args.output} with "
+          f"{report.message_count} messages, {report.metadata_records} metadata records, "
+          f"{report.attachments} attachments")
+    for topic, n in sorted(report.messages_per_topic.items()):
+        print(f"  {topic}: {n}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="espo", description="Safe RL with ESPO on ROS 2")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -94,6 +196,36 @@ def build_parser() -> argparse.ArgumentParser:
 
     envs = sub.add_parser("envs", help="list the safe tasks")
     envs.set_defaults(func=cmd_envs)
+
+    info = sub.add_parser("info", help="what a run record holds (like ros2 bag info)")
+    info.add_argument("file")
+    info.set_defaults(func=cmd_info)
+
+    report = sub.add_parser("report", help="tables, progress.csv and plots of run records")
+    report.add_argument("files", nargs="+")
+    report.add_argument("--out", default=None, help="output folder (default ./report)")
+    report.set_defaults(func=cmd_report)
+
+    replay = sub.add_parser("replay", help="publish a record on ROS 2 (like ros2 bag play)")
+    replay.add_argument("file")
+    replay.add_argument("--rate", type=float, default=1.0, help="time scale; 0 = no pauses")
+    replay.add_argument("--topics", nargs="+", default=None)
+    replay.add_argument("--loop", action="store_true")
+    replay.add_argument("--wait", type=float, default=2.0,
+                        help="seconds to wait for subscribers before the first message")
+    replay.set_defaults(func=cmd_replay)
+
+    ev = sub.add_parser("eval", help="run episodes with the last policy of a record")
+    ev.add_argument("file")
+    ev.add_argument("--episodes", type=int, default=5)
+    ev.add_argument("--seed", type=int, default=10_000)
+    ev.add_argument("--stochastic", action="store_true", help="sample actions (default: mean)")
+    ev.set_defaults(func=cmd_eval)
+
+    rec = sub.add_parser("recover", help="rewrite a damaged record as a valid indexed file")
+    rec.add_argument("file")
+    rec.add_argument("-o", "--output", required=True)
+    rec.set_defaults(func=cmd_recover)
     return parser
 
 
@@ -105,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"espo: error: {err}", file=sys.stderr)
         return 2
-    except ValueError as err:  # unknown task / algorithm, bad checkpoint
+    except (ValueError, LookupError, OSError) as err:  # bad task, checkpoint, file
         print(f"espo: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -7,6 +7,7 @@ discovery. Ctrl-C is passed on; every wait is bounded; the exit code is the lear
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -18,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from espo_ros.config import TrainConfig
+from espo_ros.run_record import run_metadata
 
 NAMESPACE = "/espo"
 STOP_TIMEOUT = 15.0
@@ -81,6 +83,30 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
     return cmd
 
 
+def default_recording_path(run_dir: Path) -> Path:
+    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name."""
+    return run_dir.parent / f"{run_dir.name}.mcap"
+
+
+def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list[str]:
+    return [*executable("recorder_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
+            "-p", f"output:={path}", "-p", f"metadata_file:={meta_file}",
+            "-p", f"sim_namespaces:={yaml.safe_dump(namespaces, default_flow_style=True).strip()}"]
+
+
+def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
+    """Waits (bounded) until a child has logged ``text``; fails if it died first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log.exists() and text in log.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[0]} exited with {proc.returncode} at start; "
+                               f"see {log}")
+        time.sleep(0.05)
+    raise RuntimeError(f"{proc.args[0]} did not start within {timeout:g} s; see {log}")
+
+
 def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT) -> None:
     """SIGINT (clean shutdown, files finished), then SIGTERM, then SIGKILL; all bounded."""
     for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
@@ -122,13 +148,17 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
             helpers.append(subprocess.Popen(sim_command(cfg, ns, n, offset, k == 0), env=env,
                                             stdout=log, stderr=subprocess.STDOUT))
         if record:
-            from espo_ros.recording_launch import recorder_command
-
-            path = recording_path or run_dir / f"{run_dir.name}.mcap"
+            path = Path(recording_path or default_recording_path(run_dir)).resolve()
+            meta_file = run_dir / "run_metadata.json"
+            meta_file.write_text(json.dumps(run_metadata(cfg, "ros", sys.argv)))
             log = open(run_dir / "recorder.log", "w")
             logs.append(log)
-            helpers.append(subprocess.Popen(recorder_command(cfg, path, namespaces, run_dir),
-                                            env=env, stdout=log, stderr=subprocess.STDOUT))
+            recorder = subprocess.Popen(recorder_command(path, namespaces, meta_file),
+                                        env=env, stdout=log, stderr=subprocess.STDOUT)
+            helpers.append(recorder)
+            print(f"espo: recording to {path}", flush=True)
+            # The recorder must be subscribed before the first step, or the start is lost.
+            wait_for_line(run_dir / "recorder.log", "recording", recorder, 60.0)
         learner = subprocess.Popen(
             learner_command(config_file, run_dir, namespaces, step_timeout, resume), env=env)
         code = learner.wait()
@@ -141,6 +171,14 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
         stop(helpers)
         for log in logs:
             log.close()
+    if record:
+        report = [line.strip() for line in
+                  (run_dir / "recorder.log").read_text(errors="replace").splitlines()
+                  if line.startswith("recorder: ")]
+        lost = [line for line in report if "missing_in_sequence=0" not in line]
+        print(f"espo: recorded {len(report)} topics to {path}"
+              + (f"; LOST MESSAGES: {'; '.join(lost)}" if lost else ", nothing lost"),
+              flush=True)
     if code not in (0, 130):
         print(f"espo: learner exited with status {code}; sim logs in {run_dir}",
               file=sys.stderr)

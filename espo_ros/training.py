@@ -45,14 +45,30 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
                     resume: str | Path | None = None, record: bool = True) -> int:
     path = run_folder_for(cfg, out, resume)
     env = SafeVectorEnv(cfg.task, cfg.num_envs)
-    trainer = Trainer(cfg, env)
     folder = RunFolder(path, cfg, resume=resume is not None)
     print(f"espo: training {cfg.algo} on {cfg.task} in-process, run folder {path}",
           flush=True)
-    try:
-        run_training(trainer, folder, resume)
-    finally:
-        env.close()
+    if not record:
+        trainer = Trainer(cfg, env)
+        try:
+            run_training(trainer, folder, resume)
+        finally:
+            env.close()
+    else:
+        from espo_ros.inprocess_record import InprocessRecorder, RecordingVectorEnv
+        from espo_ros.launcher import default_recording_path
+        from espo_ros.run_record import run_metadata
+
+        mcap = default_recording_path(path.resolve())
+        print(f"espo: recording to {mcap}", flush=True)
+        with InprocessRecorder(mcap, cfg, run_metadata(cfg, "inprocess")) as recorder:
+            recorded_env = RecordingVectorEnv(env, recorder)
+            trainer = Trainer(cfg, recorded_env)
+            try:
+                run_training(trainer, folder, resume,
+                             [lambda row: recorder.write_update(row, trainer)])
+            finally:
+                recorded_env.close()
     print(f"espo: done: {trainer.total_steps} env steps, progress in {path / 'progress.csv'}")
     return 0
 

@@ -20,9 +20,9 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from espo_ros.checkpoint import FORMAT, encode_checkpoint
 from espo_ros.config import (CONFIG_FIELDS, DEFAULT_TASK, ConfigError, TrainConfig,
                              build_config, field_docs)
+from espo_ros.ros.convert import policy_msg, policy_tensors, stats_msg  # noqa: F401
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.run import RunFolder, default_run_name
@@ -30,31 +30,6 @@ from espo_ros.trainer import Metrics, Trainer
 from espo_ros.training import run_training
 
 EXIT_SIM_TIMEOUT = 3
-
-
-def stats_msg(row: Metrics) -> UpdateStats:
-    msg = UpdateStats()
-    msg.epoch = int(row["Train/Epoch"])
-    msg.mode = str(row["ESPO/Mode"])
-    msg.conflict_cosine = float(row["ESPO/ConflictCosine"])
-    msg.samples_used = int(row["ESPO/SamplesUsed"])
-    msg.next_samples = int(row["ESPO/NextSamples"])
-    msg.topped_up = bool(row["ESPO/ToppedUp"])
-    msg.ep_ret = float(row["Metrics/EpRet"])
-    msg.ep_cost = float(row["Metrics/EpCost"])
-    msg.ep_len = float(row["Metrics/EpLen"])
-    msg.kl = float(row["Train/KL"])
-    msg.total_env_steps = int(row["TotalEnvSteps"])
-    numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
-    msg.keys = [k for k, _ in numeric]
-    msg.values = [float(v) for _, v in numeric]
-    return msg
-
-
-def policy_tensors(trainer: Trainer) -> dict:
-    """What deployment and `espo eval` need: the policy and the observation normaliser."""
-    return {k: v for k, v in trainer.state_tensors().items()
-            if k.startswith(("policy.", "normalizer."))}
 
 
 class LearnerNode(Node):
@@ -106,10 +81,7 @@ class LearnerNode(Node):
         self.stats_pub.publish(stats_msg(row))
 
     def publish_policy(self, trainer: Trainer) -> None:
-        msg = PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT)
-        meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
-                "total_steps": trainer.total_steps}
-        msg.data = encode_checkpoint(policy_tensors(trainer), meta)
+        msg = policy_msg(trainer)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(msg)
 

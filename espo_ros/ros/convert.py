@@ -9,8 +9,9 @@ from __future__ import annotations
 import array
 
 import numpy as np
-from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
+from espo_msgs.msg import CommandBatch, EnvSpec, PolicyCheckpoint, StepBatch, UpdateStats
 
+from espo_ros.checkpoint import FORMAT, encode_checkpoint
 from espo_ros.vector_env import VectorStep
 
 
@@ -87,3 +88,36 @@ def spec_to_dict(msg: EnvSpec) -> dict:
             "action_low": np.asarray(msg.action_low), "action_high": np.asarray(msg.action_high),
             "dt": msg.dt, "max_episode_steps": msg.max_episode_steps,
             "env_index_offset": msg.env_index_offset}
+
+
+def stats_msg(row: dict) -> UpdateStats:
+    msg = UpdateStats()
+    msg.epoch = int(row["Train/Epoch"])
+    msg.mode = str(row["ESPO/Mode"])
+    msg.conflict_cosine = float(row["ESPO/ConflictCosine"])
+    msg.samples_used = int(row["ESPO/SamplesUsed"])
+    msg.next_samples = int(row["ESPO/NextSamples"])
+    msg.topped_up = bool(row["ESPO/ToppedUp"])
+    msg.ep_ret = float(row["Metrics/EpRet"])
+    msg.ep_cost = float(row["Metrics/EpCost"])
+    msg.ep_len = float(row["Metrics/EpLen"])
+    msg.kl = float(row["Train/KL"])
+    msg.total_env_steps = int(row["TotalEnvSteps"])
+    numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
+    msg.keys = [k for k, _ in numeric]
+    msg.values = [float(v) for _, v in numeric]
+    return msg
+
+
+def policy_tensors(trainer) -> dict:
+    """What deployment and `espo eval` need: the policy and the observation normaliser."""
+    return {k: v for k, v in trainer.state_tensors().items()
+            if k.startswith(("policy.", "normalizer."))}
+
+
+def policy_msg(trainer) -> PolicyCheckpoint:
+    """The latched policy message: safetensors of policy + normaliser, config in metadata."""
+    meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
+            "total_steps": trainer.total_steps}
+    return PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT,
+                            data=encode_checkpoint(policy_tensors(trainer), meta))

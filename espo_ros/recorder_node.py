@@ -1,0 +1,176 @@
+"""recorder_node: records a run's topics to one MCAP file, as the CDR bytes that arrived.
+
+Subscribes with raw=True (no deserialisation on the hot path), writes with the ROS-free
+RunRecorder, flushes on a timer, fsyncs when a policy arrives, finishes on SIGINT/SIGTERM,
+and reports per topic what it received, wrote and found missing in the step sequence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import sys
+from pathlib import Path
+
+import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from espo_ros.recording import QosProfile, RunRecorder, qos_profiles_yaml
+from espo_ros.run_record import (RECORDING_REPORT, RUN_METADATA, GapTracker, RecordedTopic,
+                                 run_topics)
+
+
+def message_class(type_name: str):
+    """espo_msgs/msg/StepBatch -> the generated class."""
+    import importlib
+
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def rclpy_qos(profile: QosProfile) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=max(profile.depth, 10 if
+                                                   profile.durability == "volatile" else 1),
+        reliability=ReliabilityPolicy.RELIABLE if profile.reliability == "reliable"
+        else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if profile.durability == "transient_local"
+        else DurabilityPolicy.VOLATILE)
+
+
+def offered_profile(qos) -> QosProfile:
+    """rosbag2's view of one publisher's QoS (rclpy QoSProfile -> our QosProfile)."""
+    def ns(duration) -> int:
+        return int(duration.nanoseconds) if duration.nanoseconds > 0 else 0
+
+    return QosProfile(reliability=int(qos.reliability), durability=int(qos.durability),
+                      history=int(qos.history), depth=int(qos.depth),
+                      deadline=ns(qos.deadline), lifespan=ns(qos.lifespan),
+                      liveliness=int(qos.liveliness),
+                      liveliness_lease_duration=ns(qos.liveliness_lease_duration),
+                      avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+
+
+def _read_string_end(data: bytes, offset: int) -> int:
+    offset = (offset + 3) & ~3
+    (length,) = struct.unpack_from("<I", data, 4 + offset)
+    return offset + 4 + length
+
+
+def sequence_number(type_name: str, data: bytes) -> int | None:
+    """step_index (StepBatch, CommandBatch) or epoch (UpdateStats), from the raw CDR bytes.
+
+    Reading two fields by offset is far cheaper than deserialising every message. Layout
+    after the 4-byte encapsulation header (CDR alignment counts from there): Header (stamp:
+    2 x 4 bytes, frame_id: uint32 length + bytes), StepBatch's sim_id string, then the uint64
+    step_index (aligned to 8) or UpdateStats' uint32 epoch.
+    """
+    if not type_name.startswith("espo_msgs/msg/"):
+        return None
+    offset = _read_string_end(data, 8)  # after stamp (8 bytes): frame_id
+    if type_name.endswith("StepBatch"):
+        offset = _read_string_end(data, offset)  # sim_id
+    elif type_name.endswith("UpdateStats"):
+        offset = (offset + 3) & ~3
+        return struct.unpack_from("<I", data, 4 + offset)[0]
+    elif not type_name.endswith("CommandBatch"):
+        return None
+    offset = (offset + 7) & ~7
+    return struct.unpack_from("<Q", data, 4 + offset)[0]
+
+
+class RecorderNode(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder_node")
+        ro = dict(read_only=True)
+        self.declare_parameter("output", "run.mcap", ParameterDescriptor(
+            description="MCAP file to write", **ro))
+        self.declare_parameter("sim_namespaces", ["/espo"], ParameterDescriptor(
+            description="namespaces of the run's sim nodes", **ro))
+        self.declare_parameter("metadata_file", "", ParameterDescriptor(
+            description="JSON file of the run metadata record (espo_run)", **ro))
+        self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
+            description="seconds between flushes of the open chunk to disk", **ro))
+        self.declare_parameter("compression", "zstd", ParameterDescriptor(
+            description="zstd, lz4 or none", **ro))
+        output = Path(self.get_parameter("output").value)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        meta_file = self.get_parameter("metadata_file").value
+        metadata = {}
+        if meta_file:
+            metadata[RUN_METADATA] = {k: str(v) for k, v in
+                                      json.loads(Path(meta_file).read_text()).items()}
+        self.writer = RunRecorder(output, compression=self.get_parameter("compression").value,
+                                  metadata=metadata)
+        self.gaps = GapTracker()
+        self.channels: dict[str, int] = {}
+        self.topics = run_topics(list(self.get_parameter("sim_namespaces").value))
+        for topic in self.topics:
+            self.create_subscription(message_class(topic.type_name), topic.name,
+                                     self._callback(topic), rclpy_qos(topic.qos), raw=True)
+        self.create_timer(float(self.get_parameter("flush_period").value), self.writer.flush)
+        self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
+
+    def _channel(self, topic: RecordedTopic) -> int:
+        """Created at the first message, when the publishers' offered QoS can be asked."""
+        if topic.name not in self.channels:
+            infos = self.get_publishers_info_by_topic(topic.name)
+            qos_yaml = (qos_profiles_yaml([offered_profile(i.qos_profile) for i in infos])
+                        if infos else topic.qos_yaml)
+            type_hash = str(infos[0].topic_type_hash) if infos else None
+            self.channels[topic.name] = self.writer.add_channel(
+                topic.name, topic.type_name, qos_yaml, type_hash=type_hash)
+        return self.channels[topic.name]
+
+    def _callback(self, topic: RecordedTopic):
+        def on_message(data: bytes, info: dict) -> None:
+            self.gaps.count(topic.name)
+            seq = sequence_number(topic.type_name, data)
+            if seq is not None:
+                self.gaps.sequence(topic.name, seq)
+            self.writer.write(self._channel(topic), data, int(info["received_timestamp"]),
+                              int(info["source_timestamp"]))
+            if topic.name.endswith("learner/policy"):
+                self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
+        return on_message
+
+    def finish(self) -> dict[str, str]:
+        report = self.gaps.report(self.writer.message_counts)
+        if not self.writer.finished:
+            self.writer.add_metadata(RECORDING_REPORT, report)
+            self.writer.finish()
+        return report
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else args
+    if any(a in ("-h", "--help") for a in argv[1:]):
+        argparse.ArgumentParser(prog="recorder_node", description=__doc__,
+                                epilog="parameters: output, sim_namespaces, metadata_file, "
+                                       "flush_period, compression").print_help()
+        return 0
+    # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
+    rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            report = node.finish()
+            for topic, line in report.items():
+                print(f"recorder: {topic}: {line}", flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
