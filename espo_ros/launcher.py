@@ -72,11 +72,13 @@ def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
 
 
 def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
-                    step_timeout: float, resume: str | Path | None) -> list[str]:
+                    step_timeout: float, resume: str | Path | None,
+                    wait_for_recorder: bool = False) -> list[str]:
     cmd = [*executable("learner_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
            "-p", f"config_file:={config_file}", "-p", f"run_dir:={run_dir}",
            "-p", f"sim_namespaces:={yaml.safe_dump(namespaces, default_flow_style=True).strip()}",
-           "-p", f"step_timeout:={float(step_timeout)}"]
+           "-p", f"step_timeout:={float(step_timeout)}",
+           "-p", f"wait_for_recorder:={'true' if wait_for_recorder else 'false'}"]
     if resume:
         from espo_ros.training import resolve_checkpoint
         cmd += ["-p", f"resume:={resolve_checkpoint(resume)}"]
@@ -160,7 +162,8 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
             # The recorder must be subscribed before the first step, or the start is lost.
             wait_for_line(run_dir / "recorder.log", "recording", recorder, 60.0)
         learner = subprocess.Popen(
-            learner_command(config_file, run_dir, namespaces, step_timeout, resume), env=env)
+            learner_command(config_file, run_dir, namespaces, step_timeout, resume,
+                            wait_for_recorder=record), env=env)
         code = learner.wait()
     except KeyboardInterrupt:
         # The terminal sent SIGINT to the whole group; give the learner time to finish.

@@ -118,7 +118,9 @@ def qos_from_metadata(qos_yaml: str):
     return QoSProfile(
         history=HistoryPolicy.KEEP_ALL if p.get("history") == "keep_all"
         else HistoryPolicy.KEEP_LAST,
-        depth=max(int(p.get("depth", 10)), 1),
+        # Depth is not part of QoS matching; a deep history keeps a fast replay from
+        # overwriting samples a reliable subscriber has not acknowledged yet.
+        depth=max(int(p.get("depth", 10)), 1000),
         reliability=ReliabilityPolicy.BEST_EFFORT if p.get("reliability") == "best_effort"
         else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if p.get("durability") == "transient_local"

@@ -34,9 +34,9 @@ def message_class(type_name: str):
 
 
 def rclpy_qos(profile: QosProfile) -> QoSProfile:
+    # A deep reader history: a recorder that falls behind for a moment must not drop.
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=max(profile.depth, 10 if
-                                                   profile.durability == "volatile" else 1),
+        history=HistoryPolicy.KEEP_LAST, depth=max(profile.depth, 1000),
         reliability=ReliabilityPolicy.RELIABLE if profile.reliability == "reliable"
         else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if profile.durability == "transient_local"

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -146,7 +147,7 @@ def _as_float(value: Any) -> float:
 
 def _recover_hint(path: Path) -> str:
     return (f"if the run crashed or is still being written, repair a copy with "
-            f"`espo recover {path} <fixed.mcap>` (espo_ros.recording.recover) and load that")
+            f"`espo recover {path} -o FIXED.mcap` (espo_ros.recording.recover) and load that")
 
 
 def _check_recording(path: Path) -> dict[str, str]:
@@ -480,6 +481,7 @@ def _mode_scatter(ax: Axes, run: RunData, key: str) -> None:
     if topped.any():
         ax.scatter(x[topped], y[topped], s=70, facecolors="none", edgecolors="black",
                    lw=0.8, label="topped up", zorder=3)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_title(run.label, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best", ncol=5)

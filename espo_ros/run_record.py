@@ -24,9 +24,9 @@ RECORDING_REPORT = "espo_recording"
 STATS_TOPIC = "/espo/learner/stats"
 POLICY_TOPIC = "/espo/learner/policy"
 
-RELIABLE = QosProfile(reliability="reliable", durability="volatile", depth=10)
+RELIABLE = QosProfile(reliability="reliable", durability="volatile", depth=1000)
 LATCHED = QosProfile(reliability="reliable", durability="transient_local", depth=1)
-STATS = QosProfile(reliability="reliable", durability="volatile", depth=100)
+STATS = QosProfile(reliability="reliable", durability="volatile", depth=1000)
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,10 @@ class LearnerNode(Node):
             description="seconds to wait for a sim's answer before failing", **fixed))
         self.declare_parameter("connect_timeout", 30.0, ParameterDescriptor(
             description="seconds to wait for the sim nodes at start", **fixed))
+        self.declare_parameter("wait_for_recorder", False, ParameterDescriptor(
+            description="wait (connect_timeout) until a recorder subscribes to every run "
+                        "topic before the first step, so the record starts at step 0",
+            **fixed))
         self.cfg = self._read_config()
         self.stats_pub = self.create_publisher(UpdateStats, "learner/stats", STATS_QOS)
         self.policy_pub = self.create_publisher(PolicyCheckpoint, "learner/policy",
@@ -93,6 +97,26 @@ class LearnerNode(Node):
             pub.wait_for_all_acked(Duration(seconds=timeout))
 
 
+def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -> None:
+    """Bounded wait until another subscriber (the recorder) matches every run topic."""
+    import time
+
+    def ready() -> bool:
+        ours = [node.stats_pub, node.policy_pub] + [link.command_pub for link in env.links]
+        return (all(pub.get_subscription_count() >= (1 if pub in (node.stats_pub,
+                                                                 node.policy_pub) else 2)
+                    for pub in ours)
+                and all(node.count_subscribers(f"{link.namespace.rstrip('/')}/sim/transitions")
+                        >= 2 for link in env.links))
+
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if time.monotonic() > deadline:
+            raise SimTimeoutError(f"no recorder subscribed to the run topics within {timeout:g} "
+                                  "s (wait_for_recorder is set)")
+        time.sleep(0.05)
+
+
 def run(node: LearnerNode) -> int:
     cfg = node.cfg
     log = node.get_logger()
@@ -103,6 +127,8 @@ def run(node: LearnerNode) -> int:
         raise SimMismatchError(
             f"the sims run {env.task} with {env.num_envs} envs in total, but the learner is "
             f"configured for {cfg.task} with num_envs={cfg.num_envs}")
+    if node.param("wait_for_recorder"):
+        wait_for_recorder(node, env, float(node.param("connect_timeout")))
     run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
     resume = node.param("resume") or None
     trainer = Trainer(cfg, env)

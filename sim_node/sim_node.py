@@ -62,7 +62,7 @@ class SimNode(Node):
         self.spec_pub = self.create_publisher(EnvSpec, "sim/spec", LATCHED_QOS)
         self.step_pub = self.create_publisher(StepBatch, "sim/transitions", STEP_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.clock_pub = (self.create_publisher(Clock, "/clock", 10)
+        self.clock_pub = (self.create_publisher(Clock, "/clock", STEP_QOS)
                           if self.params.publish_clock else None)
         self.create_subscription(CommandBatch, "learner/command", self.on_command, STEP_QOS)
         self.create_service(Reset, "sim/reset", self.on_reset)

@@ -1,0 +1,215 @@
+"""Recorded runs: decodable without rclpy, lossless, replayable, recoverable, self-contained."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from conftest import node_executable
+from espo_ros.recording import inspect, iter_messages
+
+TRAIN = ["--epochs", "3", "--steps-per-epoch", "800", "--num-envs", "4",
+         "--set", "critic_iters=2"]
+
+
+def espo(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "espo_ros.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def recorded_runs(tmp_path_factory) -> dict[str, Path]:
+    """One ROS-mode and one in-process run of the same settings, both recorded."""
+    base = tmp_path_factory.mktemp("records")
+    out = {}
+    for mode, extra in (("ros", []), ("inprocess", ["--inprocess"])):
+        done = espo("train", *TRAIN, *extra, "--out", str(base / mode))
+        assert done.returncode == 0, done.stdout + done.stderr
+        out[mode] = base / f"{mode}.mcap"
+        assert out[mode].exists(), done.stdout
+    return out
+
+
+def decoded(path: Path) -> dict[str, list]:
+    """Every message decoded by mcap_ros2 (an implementation independent of rclpy)."""
+    per_topic: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
+            per_topic.setdefault(channel.topic, []).append(msg)
+    return per_topic
+
+
+@pytest.mark.parametrize("mode", ["ros", "inprocess"])
+def test_every_message_decodes_to_what_was_published_with_zero_loss(recorded_runs, mode):
+    path = recorded_runs[mode]
+    topics = decoded(path)
+    stats = topics["/espo/learner/stats"]
+    assert [s.epoch for s in stats] == [0, 1, 2]
+    total = stats[-1].total_env_steps
+    assert total == sum(s.samples_used for s in stats) == 3 * 480
+    steps = topics["/espo/sim/transitions"]
+    commands = topics["/espo/learner/command"]
+    # Lockstep: one command and one answer per vector step, no gaps, nothing extra.
+    assert len(steps) == len(commands) == total // 4
+    assert [s.step_index for s in steps] == list(range(len(steps)))
+    assert [c.step_index for c in commands] == list(range(len(commands)))
+    assert all(len(s.observations) == 4 * 11 and len(s.costs) == 4 for s in steps)
+    # The values are those the learner saw: its per-epoch EpRet equals the recomputation
+    # from the recorded rewards of the episodes that finished in the epoch.
+    progress = (path.parent / mode / "progress.csv").read_text().splitlines()
+    assert len(progress) == 4
+    assert stats[0].ep_ret == pytest.approx(float(progress[1].split(",")[2]), rel=1e-12)
+    assert len(topics["/espo/learner/policy"]) >= 1
+
+
+def test_ros_and_inprocess_records_hold_the_same_data(recorded_runs):
+    ros, local = decoded(recorded_runs["ros"]), decoded(recorded_runs["inprocess"])
+    def payload(m) -> tuple:
+        if hasattr(m, "observations"):
+            return (m.step_index, list(m.observations), list(m.rewards), list(m.costs),
+                    list(m.terminated), list(m.final_env_ids), list(m.final_observations))
+        return (m.step_index, list(m.actions))
+
+    for topic in ("/espo/sim/transitions", "/espo/learner/command"):
+        assert [payload(m) for m in ros[topic]] == [payload(m) for m in local[topic]], topic
+
+
+def test_recorder_report_says_nothing_was_lost(recorded_runs):
+    info = inspect(recorded_runs["ros"])
+    report = info.metadata["espo_recording"]
+    assert "missing_in_sequence=0" in report["/espo/sim/transitions"]
+    run = info.metadata["espo_run"]
+    assert run["task"] == "SafetyHopperVelocity-v1" and run["algo"] == "espo"
+    assert run["transport"] == "ros" and '"zeta_plus": 0.1' in run["config"]
+
+
+def test_channels_follow_rosbag2_conventions(recorded_runs):
+    with open(recorded_runs["ros"], "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+    for channel in summary.channels.values():
+        schema = summary.schemas[channel.schema_id]
+        assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+        assert channel.metadata["offered_qos_profiles"].startswith("- history:")
+        assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+        text = schema.data.decode()
+        if schema.name == "espo_msgs/msg/StepBatch":
+            assert "\nMSG: std_msgs/Header\n" in text and "MSG: std_msgs/msg/" not in text
+            assert text.startswith("# One vector step")
+    spec = [c for c in summary.channels.values() if c.topic == "/espo/sim/spec"][0]
+    assert "durability: transient_local" in spec.metadata["offered_qos_profiles"]
+
+
+def test_info_report_and_eval_read_both_modes_alike(recorded_runs, tmp_path):
+    for mode, path in recorded_runs.items():
+        info = espo("info", str(path))
+        assert info.returncode == 0, info.stderr
+        assert "Topic: /espo/sim/transitions | Type: espo_msgs/msg/StepBatch | Count: 360" \
+            in info.stdout
+        assert f"espo / seed 0 ({mode})" in info.stdout and "Final EpCost" in info.stdout
+    rep = espo("report", *map(str, recorded_runs.values()), "--out", str(tmp_path / "rep"))
+    assert rep.returncode == 0, rep.stderr
+    for name in ("returns_costs.png", "samples.png", "conflict.png", "report.txt"):
+        assert (tmp_path / "rep" / name).stat().st_size > 0
+    header = (tmp_path / "rep" / "ros" / "progress.csv").read_text().splitlines()[0]
+    assert header.startswith("Train/Epoch,TotalEnvSteps,Metrics/EpRet,Metrics/EpCost")
+    ev = espo("eval", str(recorded_runs["ros"]), "--episodes", "2")
+    assert ev.returncode == 0, ev.stderr
+    assert "episode   2" in ev.stdout and "mean over 2" in ev.stdout
+
+
+def test_replay_delivers_byte_identical_messages_in_order(recorded_runs, ros_node):
+    from espo_msgs.msg import StepBatch
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    got: list[bytes] = []
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    ros_node.create_subscription(StepBatch, "/espo/sim/transitions", got.append, deep,
+                                 raw=True)
+    path = recorded_runs["ros"]
+    done = espo("replay", str(path), "--rate", "0", "--topics", "/espo/sim/transitions",
+                "--wait", "20", timeout=120)
+    assert done.returncode == 0, done.stderr
+    expected = [data for *_, data in iter_messages(path, ["/espo/sim/transitions"])]
+    deadline = time.monotonic() + 20
+    while len(got) < len(expected) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert got == expected
+
+
+def test_killed_recorder_file_is_recovered(procs, tmp_path):
+    out = tmp_path / "killed.mcap"
+    rec = procs([node_executable("recorder_node"), "--ros-args", "-r", "__ns:=/espo",
+                 "-p", f"output:={out}", "-p", "sim_namespaces:=['/t_rec']",
+                 "-p", "flush_period:=0.2"])
+    rec.wait_for("recording", timeout=60)
+    procs([node_executable("sim_node"), "--ros-args", "-r", "__ns:=/t_rec",
+           "-p", "num_envs:=4"])
+    learner = procs([node_executable("learner_node"), "--ros-args", "-r", "__ns:=/espo",
+                     "-p", "sim_namespaces:=['/t_rec']", "-p", "num_envs:=4",
+                     "-p", "epochs:=50", "-p", "steps_per_epoch:=800",
+                     "-p", "critic_iters:=1", "-p", f"run_dir:={tmp_path / 'run'}"])
+    learner.wait_for("epoch    3/50", timeout=120)
+    time.sleep(1.0)  # past a few flush periods
+    rec.popen.send_signal(signal.SIGKILL)
+    rec.wait(timeout=10)
+    snapshot = tmp_path / "snapshot.mcap"
+    shutil.copy(out, snapshot)  # what was on disk at the kill
+    broken = inspect(snapshot)
+    assert not broken.complete
+    flushed = broken.topics["/t_rec/sim/transitions"].message_count
+    assert flushed >= 2 * 120  # at least the first two epochs had been flushed
+    info = subprocess.run([sys.executable, "-m", "espo_ros.cli", "info", str(snapshot)],
+                          capture_output=True, text=True, timeout=60)
+    assert info.returncode == 1 and "INCOMPLETE" in info.stdout
+    assert f"espo recover {snapshot}" in info.stdout
+    fixed = tmp_path / "fixed.mcap"
+    done = subprocess.run([sys.executable, "-m", "espo_ros.cli", "recover", str(snapshot),
+                           "-o", str(fixed)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    good = inspect(fixed)
+    assert good.complete
+    assert good.topics["/t_rec/sim/transitions"].message_count >= flushed
+    steps = [d for *_, d in iter_messages(fixed, ["/t_rec/sim/transitions"])]
+    assert len(steps) == good.topics["/t_rec/sim/transitions"].message_count
+    for cmd in (["info", str(fixed)], ["report", str(fixed), "--out", str(tmp_path / "r")]):
+        res = subprocess.run([sys.executable, "-m", "espo_ros.cli", *cmd],
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_eval_refuses_a_record_whose_policy_is_a_pickle(tmp_path):
+    import pickle
+
+    import espo_ros.ros  # noqa: F401
+    from espo_msgs.msg import PolicyCheckpoint
+    from rclpy.serialization import serialize_message
+
+    from espo_ros.recording import RunRecorder
+    from espo_ros.run_record import LATCHED
+
+    class Exploit:
+        def __reduce__(self):
+            return (Path(tmp_path / "pwned").touch, ())
+
+    path = tmp_path / "evil.mcap"
+    msg = PolicyCheckpoint(epoch=1, format="safetensors", data=pickle.dumps(Exploit()))
+    with RunRecorder(path) as rec:
+        cid = rec.add_channel("/espo/learner/policy", "espo_msgs/msg/PolicyCheckpoint",
+                              LATCHED.to_yaml_item())
+        rec.write(cid, serialize_message(msg), 1, 1)
+    done = espo("eval", str(path))
+    assert done.returncode == 2
+    assert "pickle" in done.stderr and "safetensors" in done.stderr
+    assert not (tmp_path / "pwned").exists()
