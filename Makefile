@@ -74,7 +74,7 @@ test: setup
 	$(VPY) -m pytest -q tests
 
 demo: setup
-	$(V)/bin/espo train --epochs 5 --steps-per-epoch 2000 --num-envs 8
+	$(V)/bin/espo train --epochs 30 --steps-per-epoch 2000 --num-envs 8
 
 # build outputs and stamps (the next setup rebuilds espo_msgs and reinstalls espo_ros)
 clean:

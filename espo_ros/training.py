@@ -5,10 +5,41 @@ from __future__ import annotations
 from pathlib import Path
 
 from espo_ros.config import TrainConfig
+from espo_ros.launcher import default_recording_path
 from espo_ros.run import (RunFolder, default_run_name, progress_printer, resume_trainer,
                           save_trainer)
 from espo_ros.trainer import Trainer
 from espo_ros.vector_env import SafeVectorEnv
+
+
+def print_run_summary(run_dir: Path, mcap: Path | None) -> None:
+    """The end of a run at a glance, from its progress.csv (both modes write one)."""
+    import csv
+    import math
+
+    path = Path(run_dir) / "progress.csv"
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    tail = rows[-max(1, math.ceil(len(rows) / 10)):]
+
+    def mean(key: str) -> float:
+        vals = [float(r[key]) for r in tail if r[key] not in ("", "nan")]
+        return sum(vals) / len(vals) if vals else math.nan
+
+    modes: dict[str, int] = {}
+    for r in rows:
+        modes[r["ESPO/Mode"]] = modes.get(r["ESPO/Mode"], 0) + 1
+    top_ups = sum(r["ESPO/ToppedUp"] == "True" for r in rows)
+    limit = float(rows[-1]["Metrics/CostLimit"])
+    cost = mean("Metrics/EpCost")
+    print(f"espo: summary: {len(rows)} updates, {rows[-1]['TotalEnvSteps']} env steps, "
+          f"final EpRet {mean('Metrics/EpRet'):.2f}, final EpCost {cost:.2f} "
+          f"({'within' if cost <= limit else 'above'} the limit {limit:g}), update modes "
+          f"{modes}, top-ups {top_ups}" + (f"; record {mcap}" if mcap else ""), flush=True)
 
 
 def resolve_checkpoint(resume: str | Path) -> Path:
@@ -56,7 +87,6 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
             env.close()
     else:
         from espo_ros.inprocess_record import InprocessRecorder, RecordingVectorEnv
-        from espo_ros.launcher import default_recording_path
         from espo_ros.run_record import run_metadata
 
         mcap = default_recording_path(path.resolve())
@@ -69,7 +99,7 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
                              [lambda row: recorder.write_update(row, trainer)])
             finally:
                 recorded_env.close()
-    print(f"espo: done: {trainer.total_steps} env steps, progress in {path / 'progress.csv'}")
+    print_run_summary(path, default_recording_path(path.resolve()) if record else None)
     return 0
 
 
@@ -78,5 +108,8 @@ def train_ros(cfg: TrainConfig, out: str | Path | None = None,
               step_timeout: float = 10.0) -> int:
     from espo_ros.launcher import launch_training
 
-    return launch_training(cfg, run_dir=run_folder_for(cfg, out, resume), resume=resume,
-                           sim_nodes=sim_nodes, record=record, step_timeout=step_timeout)
+    run_dir = run_folder_for(cfg, out, resume)
+    code = launch_training(cfg, run_dir=run_dir, resume=resume, sim_nodes=sim_nodes,
+                           record=record, step_timeout=step_timeout)
+    print_run_summary(run_dir, default_recording_path(run_dir.resolve()) if record else None)
+    return code
