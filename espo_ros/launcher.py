@@ -109,14 +109,39 @@ def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) 
     raise RuntimeError(f"{proc.args[0]} did not start within {timeout:g} s; see {log}")
 
 
-def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT) -> None:
-    """SIGINT (clean shutdown, files finished), then SIGTERM, then SIGKILL; all bounded."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+def _detached_child() -> None:
+    """preexec_fn of sims and recorder: out of the terminal's process group (the launcher
+    stops them, after the learner, so the recorder sees the learner's last messages) and
+    sent SIGINT by the kernel if the launcher dies, so nothing is left running."""
+    import ctypes
+
+    os.setsid()
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)  # PR_SET_PDEATHSIG
+
+
+def _foreground_child() -> None:
+    """preexec_fn of the learner: stays in the terminal's group, dies with the launcher."""
+    import ctypes
+
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)
+
+
+def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT,
+         already_interrupted: bool = False) -> None:
+    """SIGINT (clean shutdown, files finished), then SIGTERM, then SIGKILL; all bounded.
+
+    ``already_interrupted``: the processes got the terminal's SIGINT themselves; a second
+    one would cut their clean shutdown short, so only wait before escalating.
+    """
+    steps = ((None if already_interrupted else signal.SIGINT, timeout),
+             (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
+    for sig, wait in steps:
         alive = [p for p in procs if p.poll() is None]
         if not alive:
             return
         for p in alive:
-            p.send_signal(sig)
+            if sig is not None:
+                p.send_signal(sig)
         deadline = time.monotonic() + wait
         for p in alive:
             try:
@@ -148,7 +173,8 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
             log = open(run_dir / f"sim{k}.log", "w")
             logs.append(log)
             helpers.append(subprocess.Popen(sim_command(cfg, ns, n, offset, k == 0), env=env,
-                                            stdout=log, stderr=subprocess.STDOUT))
+                                            stdout=log, stderr=subprocess.STDOUT,
+                                            preexec_fn=_detached_child))
         if record:
             path = Path(recording_path or default_recording_path(run_dir)).resolve()
             meta_file = run_dir / "run_metadata.json"
@@ -156,20 +182,22 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
             log = open(run_dir / "recorder.log", "w")
             logs.append(log)
             recorder = subprocess.Popen(recorder_command(path, namespaces, meta_file),
-                                        env=env, stdout=log, stderr=subprocess.STDOUT)
+                                        env=env, stdout=log, stderr=subprocess.STDOUT,
+                                        preexec_fn=_detached_child)
             helpers.append(recorder)
             print(f"espo: recording to {path}", flush=True)
             # The recorder must be subscribed before the first step, or the start is lost.
             wait_for_line(run_dir / "recorder.log", "recording", recorder, 60.0)
         learner = subprocess.Popen(
             learner_command(config_file, run_dir, namespaces, step_timeout, resume,
-                            wait_for_recorder=record), env=env)
+                            wait_for_recorder=record), env=env,
+            preexec_fn=_foreground_child)
         code = learner.wait()
     except KeyboardInterrupt:
         # The terminal sent SIGINT to the whole group; give the learner time to finish.
         code = 130
         if learner is not None:
-            stop([learner])
+            stop([learner], already_interrupted=True)
     finally:
         stop(helpers)
         for log in logs:

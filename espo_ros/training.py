@@ -62,7 +62,9 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
     cfg = trainer.cfg
     if resume is not None:
         resume_trainer(trainer, resolve_checkpoint(resume))
-    trainer.on_update += [folder.write_row, progress_printer(cfg), *(extra_callbacks or [])]
+    # The progress line comes last: once it shows, the update is in progress.csv and
+    # published (or recorded).
+    trainer.on_update += [folder.write_row, *(extra_callbacks or []), progress_printer(cfg)]
     try:
         while trainer.epoch < cfg.epochs:
             trainer.train_epoch()

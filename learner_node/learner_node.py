@@ -9,6 +9,7 @@ stops answering within step_timeout.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 from pathlib import Path
@@ -93,8 +94,13 @@ class LearnerNode(Node):
         """Waits (bounded) until subscribers such as the recorder have the last messages."""
         from rclpy.duration import Duration
 
-        for pub in (self.stats_pub, self.policy_pub):
-            pub.wait_for_all_acked(Duration(seconds=timeout))
+        if not self.context.ok():
+            return
+        try:
+            for pub in (self.stats_pub, self.policy_pub):
+                pub.wait_for_all_acked(Duration(seconds=timeout))
+        except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
+            pass
 
 
 def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -> None:
@@ -119,16 +125,23 @@ def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -
 
 def run(node: LearnerNode) -> int:
     cfg = node.cfg
-    log = node.get_logger()
     env = RemoteVectorEnv(node, list(node.param("sim_namespaces")),
                           step_timeout=float(node.param("step_timeout")),
                           connect_timeout=float(node.param("connect_timeout")))
-    if env.task != cfg.task or env.num_envs != cfg.num_envs:
-        raise SimMismatchError(
-            f"the sims run {env.task} with {env.num_envs} envs in total, but the learner is "
-            f"configured for {cfg.task} with num_envs={cfg.num_envs}")
-    if node.param("wait_for_recorder"):
-        wait_for_recorder(node, env, float(node.param("connect_timeout")))
+    try:
+        if env.task != cfg.task or env.num_envs != cfg.num_envs:
+            raise SimMismatchError(
+                f"the sims run {env.task} with {env.num_envs} envs in total, but the learner "
+                f"is configured for {cfg.task} with num_envs={cfg.num_envs}")
+        if node.param("wait_for_recorder"):
+            wait_for_recorder(node, env, float(node.param("connect_timeout")))
+        return train_with(node, env, cfg)
+    finally:
+        env.close()
+
+
+def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int:
+    log = node.get_logger()
     run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
     resume = node.param("resume") or None
     trainer = Trainer(cfg, env)
@@ -140,12 +153,17 @@ def run(node: LearnerNode) -> int:
         node.publish_update(row)
         node.publish_policy(trainer)
 
-    try:
-        run_training(trainer, folder, resume, extra_callbacks=[after_update])
-    finally:
-        node.flush_publishers()
+    run_training(trainer, folder, resume, extra_callbacks=[after_update])
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
     return 0
+
+
+def spin_quietly(executor: SingleThreadedExecutor) -> None:
+    """The executor thread; Ctrl-C shuts the context down, which ends it (not an error)."""
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
 
 
 def main(args: list[str] | None = None) -> int:
@@ -158,15 +176,19 @@ def main(args: list[str] | None = None) -> int:
                    "connect_timeout, and every setting listed by the TrainConfig "
                    f"({', '.join(k for k in CONFIG_FIELDS if k != 'preset')})").print_help()
         return 0
-    rclpy.init(args=argv)
+    # Our own signal handling: Ctrl-C / SIGTERM raise KeyboardInterrupt in the epoch loop while
+    # the context stays valid, so the last stats and policy still reach the recorder.
+    rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = None
+    spinner = None
     executor = SingleThreadedExecutor()
     code = 0
     try:
         node = LearnerNode()
         executor.add_node(node)
         # The executor delivers messages on its own thread; the epoch loop runs here.
-        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner = threading.Thread(target=spin_quietly, args=(executor,), daemon=True)
         spinner.start()
         code = run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -177,8 +199,18 @@ def main(args: list[str] | None = None) -> int:
     except (SimMismatchError, ConfigError, ValueError) as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
         code = 2
+    except Exception:
+        # Ctrl-C can land inside an rclpy call (publish, wait), which then fails on the
+        # shut-down context: that is the interrupt, not a crash.
+        if rclpy.ok():
+            raise
+        code = 130
     finally:
-        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.flush_publishers()
+        executor.shutdown(timeout_sec=5.0)
+        if spinner is not None:
+            spinner.join(timeout=5.0)  # never destroy what the executor thread still waits on
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -60,11 +60,18 @@ def test_nodes_train_with_one_stats_message_per_update(procs, ros_node, tmp_path
     received: list[UpdateStats] = []
     ros_node.create_subscription(UpdateStats, "/t_stats/learner/stats", received.append,
                                  STATS_QOS)
-    procs(sim_cmd("/t_stats", 8))
     # Every update in the soft region (b = 0, h+ = inf): conflict alone sets the count.
     learner = procs(learner_cmd("/t_stats", tmp_path, 8, 5, "-p", "cost_limit:=0.0",
                                 "-p", "h_plus:=.inf", "-p", "h_minus:=0.0",
                                 "-p", "zeta_plus:=0.5"))
+    # The learner waits for its sim; start that only once our subscription has matched the
+    # learner's stats publisher, so no update is published before we listen.
+    deadline = time.monotonic() + 60
+    while ros_node.count_publishers("/t_stats/learner/stats") == 0:
+        assert time.monotonic() < deadline, learner.output
+        time.sleep(0.05)
+    time.sleep(0.5)
+    procs(sim_cmd("/t_stats", 8))
     assert learner.wait(timeout=180) == 0, learner.output
     deadline = time.monotonic() + 10
     while len(received) < 5 and time.monotonic() < deadline:
@@ -165,7 +172,39 @@ def test_learner_without_sim_times_out_naming_the_namespace(procs, tmp_path) -> 
 
 
 def test_learner_rejects_mismatched_num_envs(procs, tmp_path) -> None:
-    procs(sim_cmd("/t_mismatch", 4))
+    params = tmp_path / "sim.yaml"  # the sim configured the ROS way: --params-file
+    params.write_text("/t_mismatch/sim_node:\n  ros__parameters:\n"
+                      "    task: SafetyHopperVelocity-v1\n    num_envs: 4\n")
+    procs([node_executable("sim_node"), "--ros-args", "-r", "__ns:=/t_mismatch",
+           "--params-file", str(params)])
     learner = procs(learner_cmd("/t_mismatch", tmp_path, 6, 1))
     assert learner.wait(timeout=60) == 2
     assert "num_envs=6" in learner.output
+
+
+def test_espo_train_passes_ctrl_c_on_and_shuts_down_cleanly(tmp_path: Path) -> None:
+    from espo_ros.recording import inspect
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--epochs", "100",
+           "--steps-per-epoch", "800", "--num-envs", "4", "--out", str(out)]
+    # A session of its own: SIGINT to the group is what a terminal's Ctrl-C does.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    seen = []
+    deadline = time.monotonic() + 120
+    for line in proc.stdout:
+        seen.append(line)
+        if "epoch    2/100" in line or time.monotonic() > deadline:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    rest, _ = proc.communicate(timeout=60)
+    output = "".join(seen) + rest
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output, output
+    info = inspect(tmp_path / "run.mcap")
+    assert info.complete  # the recorder finished its file on SIGINT
+    assert info.topics["/espo/learner/stats"].message_count >= 2
+    assert len(read_progress(out / "progress.csv")) >= 2
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert left.stdout.strip() == "", f"processes left running: {left.stdout}"

@@ -4,6 +4,9 @@ One or more sim nodes (each in its own namespace) are stepped in lockstep: the c
 step k goes to every sim, and ``step`` returns once each has answered step k, matched by
 step index (never by time). Every wait has a timeout and raises SimTimeoutError naming the
 sim and the step.
+
+The StepBatch answers are taken by the thread that calls ``step`` (its own wait set), not by
+the executor: one thread hop, and the executor's Python wait-set rebuild, fewer per step.
 """
 
 from __future__ import annotations
@@ -14,7 +17,10 @@ import time
 import numpy as np
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
+from rclpy.callback_groups import CallbackGroup
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks
 
 from espo_ros.ros.convert import command_msg, msg_to_step, spec_to_dict
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
@@ -29,10 +35,26 @@ class SimMismatchError(RuntimeError):
     """The sim nodes found do not fit together or do not fit the run's settings."""
 
 
+class _TakenByStep(CallbackGroup):
+    """Keeps its entities out of every executor's wait set: ``step`` takes the StepBatch
+    messages itself. (An executor waiting on them, or on their QoS event handlers, wakes up
+    on every message and competes for the GIL and the CPU with the thread that steps.)"""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
 class _SimLink:
     """Publisher, subscriptions and the reset client of one sim namespace."""
 
-    def __init__(self, node: Node, namespace: str, cond: threading.Condition):
+    def __init__(self, node: Node, namespace: str, cond: threading.Condition,
+                 group: CallbackGroup):
         ns = namespace.rstrip("/")
         self.namespace = ns or "/"
         self.cond = cond
@@ -42,7 +64,10 @@ class _SimLink:
         self.command_pub = node.create_publisher(CommandBatch, f"{ns}/learner/command",
                                                  STEP_QOS)
         node.create_subscription(EnvSpec, f"{ns}/sim/spec", self._on_spec, LATCHED_QOS)
-        node.create_subscription(StepBatch, f"{ns}/sim/transitions", self._on_step, STEP_QOS)
+        self.step_sub = node.create_subscription(StepBatch, f"{ns}/sim/transitions",
+                                                 self._on_step, STEP_QOS, callback_group=group,
+                                                 event_callbacks=SubscriptionEventCallbacks(
+                                                     use_default_callbacks=False))
         self.reset_client = node.create_client(Reset, f"{ns}/sim/reset")
 
     def _on_spec(self, msg: EnvSpec) -> None:
@@ -55,6 +80,16 @@ class _SimLink:
             self.answers[msg.step_index] = msg
             self.cond.notify_all()
 
+    def take_all(self) -> None:
+        """Moves every StepBatch that has arrived into ``answers`` (never blocks)."""
+        handle = self.step_sub.handle
+        with handle:
+            while True:
+                info = handle.take_message(StepBatch, False)
+                if info is None:
+                    return
+                self.answers[info[0].step_index] = info[0]
+
 
 class RemoteVectorEnv:
     """The envs of K sim nodes as one vector env (env order: sim by sim, by env offset)."""
@@ -64,8 +99,14 @@ class RemoteVectorEnv:
         self.node = node
         self.step_timeout = step_timeout
         self.cond = threading.Condition()
-        self.links = [_SimLink(node, ns, self.cond) for ns in namespaces]
-        self._connect(connect_timeout)
+        group = _TakenByStep()
+        self.links = [_SimLink(node, ns, self.cond, group) for ns in namespaces]
+        self._wait_set = _rclpy.WaitSet(len(self.links), 0, 0, 0, 0, 0, node.context.handle)
+        try:
+            self._connect(connect_timeout)
+        except BaseException:
+            self.close()
+            raise
 
     def _wait(self, predicate, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -136,6 +177,7 @@ class RemoteVectorEnv:
                 raise SimMismatchError(f"sim {link.namespace} refused reset: {result.message}")
             link.next_step = int(result.next_step_index)
             with self.cond:
+                link.take_all()
                 link.answers.clear()
             obs[sl] = np.frombuffer(result.observations, dtype=np.float64).reshape(
                 -1, self.obs_dim)
@@ -145,15 +187,23 @@ class RemoteVectorEnv:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
         for link, sl in zip(self.links, self._slices):
             link.command_pub.publish(command_msg(actions[sl], link.next_step))
-        pending = lambda: [l for l in self.links if l.next_step not in l.answers]  # noqa: E731
-        try:
-            self._wait(lambda: not pending(), self.step_timeout, "no answer")
-        except SimTimeoutError:
-            names = ", ".join(f"{l.namespace} (step {l.next_step})" for l in pending())
-            raise SimTimeoutError(f"sim node(s) stopped answering: {names} gave no StepBatch "
-                                  f"within the step timeout of {self.step_timeout:g} s") from None
-        with self.cond:
-            msgs = [link.answers.pop(link.next_step) for link in self.links]
+        pending = [l for l in self.links if l.next_step not in l.answers]
+        deadline = time.monotonic() + self.step_timeout
+        while pending:
+            for link in pending:
+                link.take_all()
+            pending = [l for l in pending if l.next_step not in l.answers]
+            if not pending:
+                break
+            left = deadline - time.monotonic()
+            if left <= 0:
+                names = ", ".join(f"{l.namespace} (step {l.next_step})" for l in pending)
+                raise SimTimeoutError(
+                    f"sim node(s) stopped answering: {names} gave no StepBatch within the "
+                    f"step timeout of {self.step_timeout:g} s")
+            # Short slices: a SIGINT is seen within 0.1 s (the wait itself is event-driven).
+            self._wait_for_answers(pending, min(left, 0.1))
+        msgs = [link.answers.pop(link.next_step) for link in self.links]
         for link in self.links:
             link.next_step += 1
         if len(msgs) == 1:
@@ -171,5 +221,23 @@ class RemoteVectorEnv:
             final_observations=finals,
             clipped_actions=sum(p.clipped_actions for p in parts))
 
+    def _wait_for_answers(self, links: list[_SimLink], timeout: float) -> None:
+        ws = self._wait_set
+        handles = [link.step_sub.handle for link in links]
+        for h in handles:
+            h.__enter__()
+        try:
+            with self.node.context.handle:
+                ws.clear_entities()
+                for h in handles:
+                    ws.add_subscription(h)
+                ws.wait(int(timeout * 1e9))
+        finally:
+            for h in handles:
+                h.__exit__(None, None, None)
+
     def close(self) -> None:
-        pass
+        """Frees the wait set now: left to the garbage collector it could outlive the context."""
+        if self._wait_set is not None:
+            self._wait_set.destroy_when_not_in_use()
+            self._wait_set = None
