@@ -535,8 +535,10 @@ def write_config_json(run: RunData, path: Path) -> Path:
         config: Any = json.loads(run.meta["config"])
     except (KeyError, json.JSONDecodeError):
         config = {k: v for k, v in run.meta.items() if k not in ("config", "versions")}
+    from espo_ros.run import omnisafe_config
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(config, indent=2, default=str) + "\n")
+    path.write_text(json.dumps(omnisafe_config(config), indent=2, default=str) + "\n")
     return path
 
 

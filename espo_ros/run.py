@@ -33,6 +33,15 @@ def format_progress(row: Metrics, cfg: TrainConfig) -> str:
             f"{num(row['Time/Epoch'], '.2f')}s")
 
 
+def omnisafe_config(settings: dict) -> dict:
+    """config.json as OmniSafe's plotter reads it (exp_name, algo, algo_cfgs.steps_per_epoch)
+    next to every espo setting. Its plotter puts epoch * steps_per_epoch on the x axis, which
+    ignores ESPO's varying sample counts: plot against TotalEnvSteps for those."""
+    return {**settings, "exp_name": f"{settings.get('algo')}-{settings.get('task')}",
+            "env_id": settings.get("task"),
+            "algo_cfgs": {"steps_per_epoch": settings.get("steps_per_epoch")}}
+
+
 class RunFolder:
     """Writes a run's progress.csv row by row (flushed), its config and its checkpoints."""
 
@@ -40,8 +49,8 @@ class RunFolder:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
-        (self.path / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2,
-                                                          default=str))
+        (self.path / "config.json").write_text(json.dumps(omnisafe_config(cfg.to_dict()),
+                                                          indent=2, default=str))
         csv_path = self.path / "progress.csv"
         append = resume and csv_path.exists()
         self._file = csv_path.open("a" if append else "w", newline="")

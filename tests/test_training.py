@@ -171,3 +171,26 @@ def test_cli_rejects_bad_setting_before_work(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "zeta_plus" in done.stderr and "expected zeta_plus >= 0" in done.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Path) -> None:
+    """OmniSafe's Plotter.get_datasets: config.json's exp_name, algo and
+    algo_cfgs.steps_per_epoch, and progress.csv's Train/Epoch, Metrics/EpRet, Metrics/EpCost."""
+    import csv
+    import json
+
+    from espo_ros.run import RunFolder
+
+    trainer, rows = short_run(epochs=2)
+    folder = RunFolder(tmp_path, trainer.cfg)
+    for row in rows:
+        folder.write_row(row)
+    folder.close()
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert "exp_name" in config and config["algo"] == "espo"
+    assert config["algo_cfgs"]["steps_per_epoch"] == trainer.cfg.steps_per_epoch
+    with open(tmp_path / "progress.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [int(r["Train/Epoch"]) for r in table] == [0, 1]
+    assert [float(r["Metrics/EpRet"]) for r in table] == [r["Metrics/EpRet"] for r in rows]
+    assert all(float(r["Metrics/EpCost"]) >= 0 for r in table)
