@@ -266,7 +266,9 @@ def test_write_report_single_run(espo_run, tmp_path: Path) -> None:
         assert got["ESPO/Mode"] == want["ESPO/Mode"]
         assert got["ESPO/ToppedUp"] == str(want["ESPO/ToppedUp"])
         assert got["ESPO/SampleTiming"] == "top_up"
-    assert json.loads((run_dir / "config.json").read_text()) == json.loads(meta["config"])
+    written = json.loads((run_dir / "config.json").read_text())
+    assert {k: written[k] for k in json.loads(meta["config"])} == json.loads(meta["config"])
+    assert written["algo_cfgs"]["steps_per_epoch"] == json.loads(meta["config"])["steps_per_epoch"]
 
     text = (out / "report.txt").read_text()
     header_line = next(line for line in text.splitlines() if line.startswith("epoch"))
