@@ -11,7 +11,6 @@ import array
 import numpy as np
 from espo_msgs.msg import CommandBatch, EnvSpec, PolicyCheckpoint, StepBatch, UpdateStats
 
-from espo_ros.checkpoint import FORMAT, encode_checkpoint
 from espo_ros.vector_env import VectorStep
 
 
@@ -117,6 +116,8 @@ def policy_tensors(trainer) -> dict:
 
 def policy_msg(trainer) -> PolicyCheckpoint:
     """The latched policy message: safetensors of policy + normaliser, config in metadata."""
+    from espo_ros.checkpoint import FORMAT, encode_checkpoint  # torch: learner side only
+
     meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
             "total_steps": trainer.total_steps}
     return PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT,
