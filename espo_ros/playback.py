@@ -21,7 +21,7 @@ from espo_ros.checkpoint import CheckpointError, decode_checkpoint
 from espo_ros.config import build_config
 from espo_ros.networks import GaussianPolicy, RunningNormalizer
 from espo_ros.recording import IncompleteRecordingError, inspect
-from espo_ros.run_record import POLICY_TOPIC
+from espo_ros.run_record import POLICY_TOPIC, message_class
 from espo_ros.vector_env import SafeVectorEnv
 
 
@@ -125,13 +125,6 @@ def qos_from_metadata(qos_yaml: str):
         else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if p.get("durability") == "transient_local"
         else DurabilityPolicy.VOLATILE)
-
-
-def message_class(type_name: str):
-    import importlib
-
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,

@@ -22,15 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from espo_ros.recording import QosProfile, RunRecorder, qos_profiles_yaml
 from espo_ros.run_record import (RECORDING_REPORT, RUN_METADATA, GapTracker, RecordedTopic,
-                                 run_topics)
-
-
-def message_class(type_name: str):
-    """espo_msgs/msg/StepBatch -> the generated class."""
-    import importlib
-
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+                                 message_class, run_topics)
 
 
 def rclpy_qos(profile: QosProfile) -> QoSProfile:

@@ -40,6 +40,14 @@ class RecordedTopic:
         return qos_profiles_yaml([self.qos])
 
 
+def message_class(type_name: str):
+    """``espo_msgs/msg/StepBatch`` -> the generated class (imported on demand)."""
+    import importlib
+
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
 def run_topics(sim_namespaces: list[str]) -> list[RecordedTopic]:
     """The topics of a run with sims in ``sim_namespaces`` (learner in /espo)."""
     topics = []
