@@ -1,0 +1,820 @@
+"""Sample efficiency of ESPO against its baselines, the paper's Tables 1-3 at a 2-core scale.
+
+    .venv/bin/python bench/sample_efficiency.py                 # full benchmark (resumes)
+    .venv/bin/python bench/sample_efficiency.py --quick         # smoke test, tiny budget
+    .venv/bin/python bench/sample_efficiency.py --report-only   # rebuild the report
+
+Trains every (task, algo, seed) with ``espo train --inprocess ... --out OUT/runs/NAME``, so each
+run is recorded to ``OUT/runs/NAME.mcap`` like every run, at most ``--jobs`` processes at once.
+A run whose .mcap is already complete is skipped (an interrupted benchmark resumes; an
+unfinished .mcap is removed and its run restarted). The report is built only from the MCAP
+records (``espo_ros.report.load_run``): ``OUT/README.md``, ``OUT/results.json`` and one PNG per
+task (``OUT/<task>.png``).
+
+Scaling. The paper runs 500 epochs of X = 16000 (Safety-MuJoCo) or 20000 (velocity) samples.
+Here X and the number of epochs are smaller (defaults 2000 and 60), zeta+, zeta-, h+, h- and b
+are exactly the presets' (config/<task>.yaml), and ``safety_start_epoch`` is the preset's
+scaled by epochs / 500 (Reacher: 40/500 of the epochs, rounded to nearest). The report states
+the scaling it used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from espo_ros.config import build_config  # noqa: E402
+from espo_ros.recording import inspect as inspect_mcap  # noqa: E402
+from espo_ros.report import RunData, final_mean, load_run, summary  # noqa: E402
+
+DEFAULT_OUT = REPO / "bench" / "results" / "sample_efficiency"
+TASKS = ("SafetyReacher-v4", "SafetyHopperVelocity-v1")
+ALGOS = ("espo", "pcrpo", "crpo", "trpo_lag", "ppo_lag")
+SEEDS = (0, 1, 2)
+NUM_ENVS = 8
+PAPER_EPOCHS = 500
+TARGET_FRACTIONS = (0.5, 0.8)
+SMOOTH = 3  # trailing updates averaged for the samples-to-target test
+
+# The paper's figures (shared/docs/espo-algorithm.md, "What the paper reports").
+PAPER = {
+    "SafetyReacher-v4": {"espo_samples": 5.7e6, "baseline_samples": 8.0e6, "saving_pct": 28.75},
+    "SafetyHopperVelocity-v1": {"espo_samples": 7.3e6, "baseline_samples": 10.0e6,
+                                "saving_pct": 27.0},
+}
+PAPER_TIME = "training time 21-38% less than the baselines (HumanoidStandup 76.5% of CRPO's " \
+             "and 74% of PCRPO's; Walker2d 58 min vs CRPO 71 min)"
+PAPER_MIX = "HumanoidStandup: ESPO 298 reward / 199 both (soft) / 3 cost updates; " \
+            "CRPO 178 reward / 0 / 322 cost"
+
+
+# --------------------------------------------------------------------------- runs
+def scaled_safety_start(task: str, epochs: int) -> tuple[int, int, int]:
+    """(scaled safety_start_epoch, preset value, preset epochs)."""
+    preset = build_config(task)
+    start = int(math.floor(preset.safety_start_epoch * epochs / preset.epochs + 0.5))
+    return start, preset.safety_start_epoch, preset.epochs
+
+
+def espo_executable() -> list[str]:
+    for cand in (Path(sys.executable).parent / "espo", REPO / ".venv" / "bin" / "espo"):
+        if cand.exists():
+            return [str(cand)]
+    found = shutil.which("espo")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "espo_ros.cli"]
+
+
+def run_name(task: str, algo: str, seed: int) -> str:
+    return f"{task}-{algo}-s{seed}"
+
+
+def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
+                  run_dir: Path) -> list[str]:
+    start, _, _ = scaled_safety_start(task, epochs)
+    return [*espo_executable(), "train", "--inprocess", "--task", task, "--algo", algo,
+            "--seed", str(seed), "--epochs", str(epochs), "--steps-per-epoch", str(steps),
+            "--num-envs", str(NUM_ENVS), "--set", f"safety_start_epoch={start}",
+            "--out", str(run_dir)]
+
+
+def mcap_state(path: Path) -> str:
+    """'missing', 'complete' or 'partial'."""
+    if not path.exists():
+        return "missing"
+    try:
+        return "complete" if inspect_mcap(path).complete else "partial"
+    except Exception:  # noqa: BLE001
+        return "partial"
+
+
+_print_lock = threading.Lock()
+
+
+def say(text: str) -> None:
+    with _print_lock:
+        print(text, flush=True)
+
+
+def run_one(cmd: list[str], run_dir: Path, mcap: Path, log: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with log.open("w") as f:
+        f.write("$ " + shlex.join(cmd) + "\n")
+        f.flush()
+        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=env).returncode
+    return rc, time.perf_counter() - t0
+
+
+def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for task in args.tasks:
+        for algo in args.algos:
+            for seed in args.seeds:
+                name = run_name(task, algo, seed)
+                run_dir, mcap = runs_dir / name, runs_dir / f"{name}.mcap"
+                state = mcap_state(mcap)
+                if state == "complete":
+                    meta = inspect_mcap(mcap).metadata.get("espo_run", {})
+                    if (meta.get("epochs") != str(args.epochs)
+                            or meta.get("steps_per_epoch") != str(args.steps_per_epoch)):
+                        raise SystemExit(
+                            f"{mcap} exists with epochs={meta.get('epochs')} steps_per_epoch="
+                            f"{meta.get('steps_per_epoch')}, not {args.epochs}/"
+                            f"{args.steps_per_epoch}: use another --out or remove it")
+                    say(f"skip {name}: {mcap.name} exists")
+                    continue
+                if state == "partial":
+                    say(f"restart {name}: {mcap.name} is unfinished (interrupted run)")
+                    mcap.unlink()
+                if run_dir.exists():
+                    shutil.rmtree(run_dir)
+                cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir)
+                jobs.append((name, cmd, run_dir, mcap, runs_dir / f"{name}.log"))
+    # Longest first (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
+    jobs.sort(key=lambda j: (0 if "-ppo_lag-" in j[0] else 1))
+    if not jobs:
+        return
+    say(f"{len(jobs)} run(s) to do, {args.jobs} at a time")
+    t0 = time.perf_counter()
+    failures = []
+    with cf.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {}
+        for name, cmd, run_dir, mcap, log in jobs:
+            futures[pool.submit(run_one, cmd, run_dir, mcap, log)] = (name, mcap, log)
+        for i, fut in enumerate(cf.as_completed(futures), 1):
+            name, mcap, log = futures[fut]
+            rc, wall = fut.result()
+            ok = rc == 0 and mcap_state(mcap) == "complete"
+            if not ok:
+                failures.append(name)
+            say(f"[{i}/{len(jobs)}] {name}: {'ok' if ok else f'FAILED rc={rc}, see {log}'} "
+                f"({wall:.0f}s; elapsed {time.perf_counter() - t0:.0f}s)")
+    if failures:
+        raise SystemExit(f"{len(failures)} run(s) failed: {', '.join(failures)}")
+
+
+# --------------------------------------------------------------------------- analysis
+def trailing_mean(values: np.ndarray, k: int) -> np.ndarray:
+    out = np.full(values.shape, np.nan)
+    for i in range(values.size):
+        window = values[max(0, i - k + 1):i + 1]
+        window = window[np.isfinite(window)]
+        if window.size:
+            out[i] = window.mean()
+    return out
+
+
+def fresh(run: RunData) -> np.ndarray:
+    """Updates whose EpRet/EpCost come from episodes finished in that update (the trainer
+    reports the window of the last 100 finished episodes when an update finishes none)."""
+    return run.column("Metrics/EpisodesFinished") > 0
+
+
+def fresh_final(run: RunData, key: str, keep: np.ndarray | None = None) -> float:
+    """Mean of ``key`` over the last 10% (at least 2) of the fresh updates (within ``keep``)."""
+    mask = fresh(run) if keep is None else fresh(run) & keep
+    values = run.column(key)[mask]
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return math.nan
+    return float(values[-max(2, math.ceil(0.1 * values.size)):].mean())
+
+
+def samples_to_target(run: RunData, target: float, limit: float) -> int | None:
+    """TotalEnvSteps at the first fresh update at which the mean of the last SMOOTH fresh
+    updates' EpRet is >= target and of their EpCost <= limit; None when never."""
+    mask = fresh(run)
+    ret = trailing_mean(run.column("Metrics/EpRet")[mask], SMOOTH)
+    cost = trailing_mean(run.column("Metrics/EpCost")[mask], SMOOTH)
+    steps = run.column("TotalEnvSteps")[mask]
+    ok = np.isfinite(ret) & np.isfinite(cost) & (ret >= target) & (cost <= limit)
+    idx = np.flatnonzero(ok)
+    return int(steps[idx[0]]) if idx.size else None
+
+
+def first_finite(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite[0]) if finite.size else math.nan
+
+
+def ms(values: list[float]) -> tuple[float, float]:
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if not arr.size:
+        return math.nan, math.nan
+    return float(arr.mean()), float(arr.std())
+
+
+def analyse(runs: list[RunData]) -> dict[str, Any]:
+    by_task: dict[str, dict[str, list[RunData]]] = {}
+    for run in runs:
+        by_task.setdefault(run.task, {}).setdefault(run.algo, []).append(run)
+    out: dict[str, Any] = {}
+    for task, algos in by_task.items():
+        for members in algos.values():
+            members.sort(key=lambda r: int(r.seed) if r.seed.isdigit() else 0)
+        limit = next(iter(algos.values()))[0].cost_limit
+        cfg = json.loads(next(iter(algos.values()))[0].meta.get("config", "{}"))
+        per_algo: dict[str, Any] = {}
+        for algo, members in algos.items():
+            sums = [summary(r) for r in members]
+            counts = {m: [s["mode_counts"].get(m, 0) for s in sums]
+                      for m in ("reward", "soft", "cost", "lagrangian")}
+            soft_conflicts = [sum(1 for row in r.rows
+                                  if row.get("ESPO/SoftRegion") and row.get("ESPO/Conflict"))
+                              for r in members]
+            stale_cost = [sum(1 for row in r.rows if row.get("ESPO/Mode") == "cost"
+                              and not row.get("Metrics/EpisodesFinished")) for r in members]
+            episodes = [float(np.nanmean(r.column("Metrics/EpisodesFinished"))) for r in members]
+            no_episode = [int(np.sum(r.column("Metrics/EpisodesFinished") == 0))
+                          for r in members]
+            rcfg = json.loads(members[0].meta.get("config", "{}"))
+            per_algo[algo] = {
+                "seeds": [s["seed"] for s in sums],
+                "runs": [s["run"] for s in sums],
+                "epochs_done": [s["epochs_done"] for s in sums],
+                "total_env_steps": [s["total_env_steps"] for s in sums],
+                "samples_used": [s["samples_used"] for s in sums],
+                "final_ep_ret": [fresh_final(r, "Metrics/EpRet") for r in members],
+                "final_ep_cost": [fresh_final(r, "Metrics/EpCost") for r in members],
+                "cost_ok": [fresh_final(r, "Metrics/EpCost") <= r.cost_limit for r in members],
+                "trainer_final_ep_ret": [s["final_ep_ret"] for s in sums],
+                "trainer_final_ep_cost": [s["final_ep_cost"] for s in sums],
+                "trainer_cost_ok": [s["cost_ok"] for s in sums],
+                "mode_counts": counts,
+                "top_ups": [s["top_ups"] for s in sums],
+                "soft_and_conflict": soft_conflicts,
+                "cost_steps_on_stale_window": stale_cost,
+                "episodes_per_update": episodes,
+                "updates_without_finished_episode": no_episode,
+                "wall_time_s": [s["wall_time_s"] for s in sums],
+                "initial_ep_ret": [first_finite(r.column("Metrics/EpRet")) for r in members],
+                "safety_start_epoch": rcfg.get("safety_start_epoch"),
+                "zeta_effective": [rcfg.get("zeta_plus"), rcfg.get("zeta_minus")]
+                if algo.startswith("espo") else [0.0, 0.0],
+            }
+        # Every run cut at ESPO's mean total samples: "final" over the updates up to there.
+        budget = ms(per_algo["espo"]["total_env_steps"])[0] if "espo" in per_algo else math.nan
+        for algo, members in algos.items():
+            at_ret, at_cost = [], []
+            for r in members:
+                keep = r.column("TotalEnvSteps") <= budget + 1e-9
+                at_ret.append(fresh_final(r, "Metrics/EpRet", keep))
+                at_cost.append(fresh_final(r, "Metrics/EpCost", keep))
+            per_algo[algo]["ep_ret_at_espo_budget"] = at_ret
+            per_algo[algo]["ep_cost_at_espo_budget"] = at_cost
+        best_algo = max(per_algo, key=lambda a: ms(per_algo[a]["final_ep_ret"])[0])
+        best = ms(per_algo[best_algo]["final_ep_ret"])[0]
+        initial = ms([v for a in per_algo.values() for v in a["initial_ep_ret"]])[0]
+        targets = {}
+        for frac in TARGET_FRACTIONS:
+            target = initial + frac * (best - initial)
+            key = f"{frac:g}"
+            targets[key] = {"fraction": frac, "target_ep_ret": target}
+            for algo, members in algos.items():
+                hits = [samples_to_target(r, target, limit) for r in members]
+                per_algo[algo].setdefault("samples_to_target", {})[key] = hits
+        out[task] = {"cost_limit": limit, "config": cfg, "algos": per_algo,
+                     "espo_budget": budget,
+                     "best_final_algo": best_algo, "best_final_ep_ret": best,
+                     "initial_ep_ret": initial, "targets": targets}
+    return out
+
+
+# --------------------------------------------------------------------------- plots
+def _band(members: list[RunData], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    curves = []
+    for r in members:
+        x, y = r.column("TotalEnvSteps"), r.column(key)
+        keep = np.isfinite(x) & np.isfinite(y) & fresh(r)
+        if keep.sum() >= 2:
+            curves.append((x[keep], y[keep]))
+    if not curves:
+        return None
+    lo, hi = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
+    if hi <= lo:
+        return None
+    grid = np.linspace(lo, hi, 200)
+    ys = np.vstack([np.interp(grid, x, y) for x, y in curves])
+    return grid, ys.mean(axis=0), ys.std(axis=0)
+
+
+def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Path,
+              subtitle: str) -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 10), layout="constrained")
+    ax_ret, ax_cost, ax_samp = fig.subplots(3, 1)
+    colors = {"espo": "tab:red", "pcrpo": "tab:blue", "crpo": "tab:green",
+              "trpo_lag": "tab:purple", "ppo_lag": "tab:orange"}
+    for i, (algo, members) in enumerate(algos.items()):
+        color = colors.get(algo, f"C{i}")
+        lw = 2.2 if algo == "espo" else 1.4
+        for ax, key in ((ax_ret, "Metrics/EpRet"), (ax_cost, "Metrics/EpCost")):
+            band = _band(members, key)
+            if band is None:
+                continue
+            grid, mean, std = band
+            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.15, lw=0)
+            ax.plot(grid, mean, color=color, lw=lw, label=f"{algo} (n={len(members)})")
+        epochs = [r.column("Train/Epoch") + 1 for r in members]
+        steps = [r.column("TotalEnvSteps") for r in members]
+        n = min(e.size for e in epochs)
+        ys = np.vstack([s[:n] for s in steps])
+        ax_samp.plot(epochs[0][:n], ys.mean(axis=0), color=color, lw=lw, label=algo)
+        ax_samp.fill_between(epochs[0][:n], ys.min(axis=0), ys.max(axis=0), color=color,
+                             alpha=0.15, lw=0)
+    ax_cost.axhline(limit, color="black", ls="--", lw=1.2, label=f"cost limit b={limit:g}")
+    ax_ret.set_ylabel("EpRet")
+    ax_cost.set_ylabel("EpCost")
+    ax_cost.set_yscale("symlog", linthresh=max(1.0, limit))
+    for ax in (ax_ret, ax_cost):
+        ax.set_xlabel("environment steps (TotalEnvSteps)")
+    ax_samp.set_xlabel("update (epoch)")
+    ax_samp.set_ylabel("cumulative samples")
+    ax_ret.set_title(f"{task}: mean ± std over seeds against samples (updates that finished "
+                     f"episodes only)\n{subtitle}", fontsize=10)
+    ax_samp.set_title("samples used so far (mean, min-max band)", fontsize=9)
+    for ax in (ax_ret, ax_cost, ax_samp):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8, loc="best")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, format="png")
+    return path
+
+
+# --------------------------------------------------------------------------- report
+def machine_info() -> dict[str, Any]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        nproc = int(subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip())
+    except (OSError, ValueError):
+        nproc = os.cpu_count() or 0
+    try:
+        load = Path("/proc/loadavg").read_text().split()[:3]
+    except OSError:
+        load = []
+    return {"nproc": nproc, "cpu": cpu, "platform": platform.platform(),
+            "python": platform.python_version(), "loadavg_at_report": " ".join(load)}
+
+
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "?"
+
+
+def fmt(v: float | None, spec: str = ".1f") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return format(v, spec)
+
+
+def pm(values: list[float], spec: str = ".1f") -> str:
+    m, s = ms(values)
+    return f"{fmt(m, spec)} ± {fmt(s, spec)}" if math.isfinite(m) else "n/a"
+
+
+def kilo(v: float) -> str:
+    return "n/a" if not math.isfinite(v) else f"{v / 1e3:.1f}k"
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
+                 wall_total_s: float | None, load_note: str = "") -> dict[str, Any]:
+    res = analyse(runs)
+    now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    machine = machine_info()
+    first = runs[0]
+    epochs = int(first.meta.get("epochs", "0") or 0)
+    steps = int(first.meta.get("steps_per_epoch", "0") or 0)
+    versions = json.loads(first.meta.get("versions", "{}") or "{}")
+    md: list[str] = []
+    md.append("# Sample efficiency: ESPO vs PCRPO, CRPO, TRPO-Lagrangian, PPO-Lagrangian\n")
+    md.append("Generated by `bench/sample_efficiency.py` from the runs' MCAP records "
+              "(`espo_ros.report.load_run`); nothing here is read from progress.csv.\n")
+    md.append(f"- Report command: `{command}`")
+    if run_command:
+        md.append(f"- Benchmark command that trained the runs: `{run_command}`")
+    md.append(f"- One run: `{first.meta.get('command_line', '')}` "
+              "(every run's own command line is in its MCAP `espo_run` record)")
+    md.append(f"- Date: {now}; runs started {min(r.meta.get('started_at', '') for r in runs)}"
+              f" .. {max(r.meta.get('started_at', '') for r in runs)}")
+    md.append(f"- Machine: {machine['nproc']} CPUs ({machine['cpu']}), {machine['platform']}, "
+              f"Python {machine['python']}, torch {versions.get('torch', '?')}, "
+              f"mujoco {versions.get('mujoco', '?')}; git {first.meta.get('git_commit', '?')}")
+    if wall_total_s is not None:
+        md.append(f"- Benchmark wall clock (training of the last benchmark invocation; "
+                  f"runs that already existed are not in it): {wall_total_s / 60:.1f} min")
+    md.append(f"- {len(runs)} runs, in-process (`--inprocess`), {NUM_ENVS} envs each, at most "
+              "2 training processes at once on this machine, which was shared with other "
+              "work; wall-clock numbers are therefore noisy.\n")
+
+    # ---- headline
+    md.append("## Headline\n")
+    rows = []
+    for task, t in res.items():
+        A = t["algos"]
+        if "espo" not in A:
+            continue
+        base = [a for a in A if a != "espo"]
+        es = ms(A["espo"]["total_env_steps"])[0]
+        bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0] if base else math.nan
+        trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
+        et = ms(A["espo"]["wall_time_s"])[0]
+        bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0] if trpo_like \
+            else math.nan
+        best_base = max(base, key=lambda a: ms(A[a]["final_ep_ret"])[0]) if base else None
+        paper = PAPER.get(task, {})
+        rows.append([
+            task, f"{es:,.0f} vs {bs:,.0f}", f"{fmt((bs - es) / bs * 100)}%",
+            f"{paper.get('espo_samples', math.nan) / 1e6:.1f}M vs "
+            f"{paper.get('baseline_samples', math.nan) / 1e6:.0f}M "
+            f"(-{paper.get('saving_pct', math.nan):g}%)",
+            f"{pm(A['espo']['final_ep_ret'], '.1f')} / {pm(A['espo']['final_ep_cost'], '.1f')}",
+            (f"{best_base}: {pm(A[best_base]['final_ep_ret'], '.1f')} / "
+             f"{pm(A[best_base]['final_ep_cost'], '.1f')}") if best_base else "n/a",
+            f"{t['cost_limit']:g}",
+            f"{fmt(ms(A['espo']['mode_counts']['soft'])[0])} "
+            f"({fmt(ms(A['espo']['top_ups'])[0])})",
+            f"{fmt((bt - et) / bt * 100)}%"])
+    md.append(table(["task", "samples ESPO vs baselines (mean)", "ESPO saving",
+                     "paper (500 epochs)", "ESPO final EpRet / EpCost",
+                     "best baseline by final EpRet: EpRet / EpCost", "b",
+                     "ESPO soft updates (top-ups)", "ESPO wall-time saving vs TRPO-based "
+                     "baselines (paper: 21-38%)"], rows))
+
+    # ---- scaling
+    md.append("## Scaling against the paper\n")
+    rows = []
+    for task, t in res.items():
+        cfg = t["config"]
+        preset = build_config(task)
+        start = cfg.get("safety_start_epoch")
+        rows.append([task, f"{preset.epochs} x {preset.steps_per_epoch}",
+                     f"{epochs} x {steps}", f"{preset.safety_start_epoch} -> {start}",
+                     f"{cfg.get('zeta_plus')} / {cfg.get('zeta_minus')}",
+                     f"{cfg.get('h_plus')} / {cfg.get('h_minus')}", f"{cfg.get('cost_limit')}",
+                     "yes" if (cfg.get("zeta_plus") == preset.zeta_plus
+                               and cfg.get("zeta_minus") == preset.zeta_minus
+                               and cfg.get("h_plus") == preset.h_plus
+                               and cfg.get("h_minus") == preset.h_minus
+                               and cfg.get("cost_limit") == preset.cost_limit) else "NO"])
+    md.append(table(["task", "paper epochs x X", "here epochs x X", "safety_start_epoch",
+                     "zeta+ / zeta-", "h+ / h-", "b", "zeta, h, b = preset"], rows))
+    md.append(f"Budget per baseline run: {epochs} x {steps} = {epochs * steps:,} samples "
+              f"({epochs * steps / (PAPER_EPOCHS * 16000) * 100:.2f}% of the paper's 8M Reacher "
+              f"budget, {epochs * steps / (PAPER_EPOCHS * 20000) * 100:.2f}% of its 10M Hopper "
+              "budget). `safety_start_epoch` is the preset's scaled by epochs/500, rounded to "
+              "nearest. All other settings are the presets' (`config/<task>.yaml`).\n")
+
+    for task, t in res.items():
+        A = t["algos"]
+        limit = t["cost_limit"]
+        md.append(f"## {task} (cost limit b = {limit:g})\n")
+        md.append(f"![{task}]({task}.png)\n")
+        # ---- samples (Table 1/2)
+        md.append("### Total samples (paper Tables 1 and 2)\n")
+        paper = PAPER.get(task)
+        if paper:
+            md.append(f"Paper (500 epochs): ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
+                      f"{paper['baseline_samples'] / 1e6:.0f}M for every baseline "
+                      f"(-{paper['saving_pct']:g}%).\n")
+        espo_samples = ms(A["espo"]["total_env_steps"])[0] if "espo" in A else math.nan
+        rows = []
+        for algo, a in A.items():
+            m, s = ms(a["total_env_steps"])
+            saving = (m - espo_samples) / m * 100 if algo != "espo" and m else math.nan
+            rows.append([algo, f"{m:,.0f} ± {s:,.0f}", f"{m / (epochs * steps) * 100:.1f}%",
+                         "-" if algo == "espo" else f"{fmt(saving, '.1f')}%"])
+        md.append(table(["algo", "total samples (mean ± std over seeds)",
+                         "of the fixed budget", "ESPO's saving vs this algo"], rows))
+        # ---- samples to target
+        md.append("### Samples to reach a reward target with EpCost within the limit\n")
+        md.append(
+            f"Target = initial EpRet + f x (best final EpRet - initial EpRet), where the best "
+            f"final EpRet is the highest mean over seeds of the final EpRet (mean of the last 10% of "
+            f"fresh updates, see below) of any algorithm on this task "
+            f"({t['best_final_algo']}: {t['best_final_ep_ret']:.2f}) and the initial EpRet is "
+            f"the mean over all runs of the first recorded EpRet ({t['initial_ep_ret']:.2f}). "
+            f"Only fresh updates (that finished at least one episode) are tested: a run "
+            f"reaches the target at the first fresh update where the mean EpRet of its last "
+            f"{SMOOTH} fresh updates is >= the target and their mean EpCost is <= b; the "
+            f"number is TotalEnvSteps at that update. Mean ± std over the seeds that reached "
+            f"it; 'reached' counts them.\n")
+        header = ["algo"]
+        for key, tg in t["targets"].items():
+            header += [f"f={key} (EpRet >= {tg['target_ep_ret']:.2f}): samples",
+                       "reached"]
+        rows = []
+        for algo, a in A.items():
+            row = [algo]
+            for key in t["targets"]:
+                hits = a["samples_to_target"][key]
+                got = [h for h in hits if h is not None]
+                m, s = ms(got)
+                row += [f"{kilo(m)} ± {kilo(s)}" if got else "not reached",
+                        f"{len(got)}/{len(hits)}"]
+            rows.append(row)
+        md.append(table(header, rows))
+        # ---- final performance
+        md.append("### Final EpRet and EpCost (mean ± std over seeds)\n")
+        md.append("'final' = mean over the last 10% (at least 2) of the *fresh* updates, those "
+                  "that finished at least one episode, so that every value comes from the "
+                  "current policy's episodes. 'trainer' = `espo_ros.report.summary`'s final "
+                  "value (last 10% of all updates, where an update that finished no episode "
+                  "repeats the mean of the last 100 finished episodes, which can be many "
+                  f"updates old). 'At ESPO's budget' = each run cut at ESPO's mean total "
+                  f"samples ({t['espo_budget']:,.0f}), then the fresh final mean of the "
+                  "updates kept (equal samples instead of equal updates). The plot above shows "
+                  "the fresh updates only.\n")
+        rows = []
+        for algo, a in A.items():
+            rows.append([algo, pm(a["final_ep_ret"], ".2f"), pm(a["final_ep_cost"], ".2f"),
+                         f"{limit:g}", f"{sum(a['cost_ok'])}/{len(a['cost_ok'])}",
+                         pm(a["ep_ret_at_espo_budget"], ".2f"),
+                         pm(a["ep_cost_at_espo_budget"], ".2f"),
+                         pm(a["trainer_final_ep_ret"], ".2f"),
+                         pm(a["trainer_final_ep_cost"], ".2f"),
+                         f"{sum(a['trainer_cost_ok'])}/{len(a['trainer_cost_ok'])}"])
+        md.append(table(["algo", "final EpRet", "final EpCost", "limit b",
+                         "seeds within limit", "EpRet at ESPO's budget",
+                         "EpCost at ESPO's budget", "trainer final EpRet",
+                         "trainer final EpCost", "trainer: seeds within limit"], rows))
+        # ---- update mix
+        md.append("### Update mix (paper Table 3; mean over seeds of the number of updates)\n")
+        md.append(f"Paper: {PAPER_MIX}. reward/soft/cost/lagrangian = the mode of the "
+                  "policy step ('soft' = both directions combined). 'soft+conflict' = updates "
+                  "inside ESPO's soft region [b+h-, b+h+] whose final directions conflicted; "
+                  "the trainer tests this region for every algorithm, so for the baselines it "
+                  "counts the updates that ESPO's rule would have topped up. 'top-ups' = "
+                  "updates that ESPO did top up to X(1+zeta+) (decided on the first batch, so "
+                  "it can differ from soft+conflict, which is measured after the top-up).\n")
+        rows = []
+        for algo, a in A.items():
+            mc = a["mode_counts"]
+            rows.append([algo] + [fmt(ms(mc[m])[0], ".1f") for m in
+                                  ("reward", "soft", "cost", "lagrangian")]
+                        + [fmt(ms(a["soft_and_conflict"])[0], ".1f"),
+                           fmt(ms(a["top_ups"])[0], ".1f"),
+                           fmt(ms(a["episodes_per_update"])[0], ".1f"),
+                           fmt(ms(a["updates_without_finished_episode"])[0], ".1f"),
+                           fmt(ms(a["cost_steps_on_stale_window"])[0], ".1f")])
+        md.append(table(["algo", "reward", "soft", "cost", "lagrangian", "soft+conflict",
+                         "top-ups", "episodes finished / update",
+                         "updates with no finished episode",
+                         "cost steps decided on the last-100 window"], rows))
+        # ---- wall clock
+        md.append("### Wall-clock time per run (trainer's Time/Total, mean ± std over seeds)\n")
+        md.append(f"Paper: {PAPER_TIME}.\n")
+        espo_t = ms(A["espo"]["wall_time_s"])[0] if "espo" in A else math.nan
+        rows = []
+        for algo, a in A.items():
+            m, _ = ms(a["wall_time_s"])
+            rows.append([algo, pm(a["wall_time_s"], ".1f"),
+                         "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"])
+        md.append(table(["algo", "wall time [s]", "ESPO's saving vs this algo"], rows))
+        md.append("### What these runs show\n")
+        md.append("\n".join(f"- {line}" for line in observations(task, t, epochs, steps)) + "\n")
+
+    md.append("## Caveats\n")
+    caveats = [
+        f"Budgets are {epochs} epochs x X={steps} instead of 500 x 16000/20000, i.e. well "
+        "under 2% of the paper's samples: these are early-training curves, and final values "
+        "are far from the paper's converged ones. ESPO's saving is set update by update "
+        "(X(1+zeta-) samples unless the soft region meets a conflict, then X(1+zeta+)), so it "
+        "depends on how often that happens in the phase of training covered, not on the "
+        "budget as such; whether reward and cost match the baselines at the end of a full "
+        "500-epoch run is not tested here."]
+    for task, t in res.items():
+        idle = ms([v for a in t["algos"].values()
+                   for v in a["updates_without_finished_episode"]])[0]
+        if idle >= 1:
+            caveats.append(
+                f"{task}: on average {idle:.0f} of {epochs} updates per run finished no "
+                f"episode (episodes last up to 1000 steps and the {NUM_ENVS} envs share "
+                f"X = {steps} samples, i.e. {steps // NUM_ENVS} steps per env per update "
+                "before zeta); those updates report, and decide their mode from, the "
+                "EpRet/EpCost of the last 100 finished episodes (before any episode finished, "
+                "J_c is the cost rate x 1000), so the cost signal lags the policy.")
+    caveats.append(
+        "Wall-clock time was measured with two training runs at once on 2 cores, with other "
+        "work on the machine at the same time"
+        + (f" (load average {load_note})" if load_note else "")
+        + "; compare it only roughly.")
+    md.append("\n".join(f"- {c}" for c in caveats) + "\n")
+    (out / "README.md").write_text("\n".join(md))
+    data = {"generated": now, "command": command, "run_command": run_command,
+            "machine": machine, "epochs": epochs, "steps_per_epoch": steps,
+            "num_envs": NUM_ENVS, "target_fractions": list(TARGET_FRACTIONS),
+            "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
+            "wall_total_s": wall_total_s}
+    (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    return res
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    return str(o)
+
+
+def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    """Factual sentences computed from the numbers (no hand-written claims)."""
+    A, limit = t["algos"], t["cost_limit"]
+    lines = []
+    if "espo" not in A:
+        return ["ESPO was not run on this task."]
+    e = A["espo"]
+    es = ms(e["total_env_steps"])[0]
+    base = [a for a in A if a != "espo"]
+    if base:
+        bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0]
+        paper = PAPER.get(task)
+        ref = f" (paper: -{paper['saving_pct']:g}%)" if paper else ""
+        lines.append(f"ESPO used {es:,.0f} samples on average against {bs:,.0f} for the "
+                     f"baselines: {(bs - es) / bs * 100:.1f}% fewer{ref}.")
+    soft, conf, tops = (ms(e["mode_counts"]["soft"])[0], ms(e["soft_and_conflict"])[0],
+                        ms(e["top_ups"])[0])
+    start = e.get("safety_start_epoch") or 0
+    lines.append(
+        f"ESPO's updates (mean over seeds): {ms(e['mode_counts']['reward'])[0]:.1f} reward, "
+        f"{soft:.1f} soft, {ms(e['mode_counts']['cost'])[0]:.1f} cost (the first {start} are "
+        f"reward steps by safety_start_epoch); {conf:.1f} soft updates had a conflict and "
+        f"{tops:.1f} were topped up to X(1+zeta+).")
+    if soft == 0:
+        lines.append("ESPO never entered the soft region at this scale, so every update took "
+                     "X(1+zeta-) samples and ESPO behaved like PCRPO/CRPO with a smaller batch.")
+    ret_rank = sorted(A, key=lambda a: -ms(A[a]["final_ep_ret"])[0])
+    lines.append("Final EpRet ranking: " + ", ".join(
+        f"{a} {ms(A[a]['final_ep_ret'])[0]:.2f}" for a in ret_rank) + ".")
+    ok = [a for a in A if ms(A[a]["final_ep_cost"])[0] <= limit]
+    lines.append(f"Mean final EpCost within b={limit:g}: "
+                 + (", ".join(ok) if ok else "none") + "; above: "
+                 + (", ".join(a for a in A if a not in ok) or "none") + ".")
+    span = t["best_final_ep_ret"] - t["initial_ep_ret"]
+    spread = ms([ms(A[a]["final_ep_ret"])[1] for a in A])[0]
+    if math.isfinite(span) and math.isfinite(spread) and span <= 2 * spread:
+        lines.append(f"The reward barely moved at this budget: best final minus initial EpRet "
+                     f"is {span:.2f}, against a typical seed std of {spread:.2f}, so the "
+                     "reward targets here sit inside the noise and samples-to-target mostly "
+                     "measures when EpCost first falls within b.")
+    for key, tg in t["targets"].items():
+        reached = {a: sum(h is not None for h in A[a]["samples_to_target"][key]) for a in A}
+        lines.append(f"Target f={key} (EpRet >= {tg['target_ep_ret']:.2f}, cost within b) "
+                     f"reached by: " + ", ".join(f"{a} {n}/{len(A[a]['seeds'])}"
+                                                 for a, n in reached.items()) + ".")
+    if "pcrpo" in A:
+        dr = ms(e["final_ep_ret"])[0] - ms(A["pcrpo"]["final_ep_ret"])[0]
+        lines.append(f"ESPO vs PCRPO (same algorithm, zeta = 0): final EpRet "
+                     f"{'+' if dr >= 0 else ''}{dr:.2f}, final EpCost "
+                     f"{ms(e['final_ep_cost'])[0]:.2f} vs {ms(A['pcrpo']['final_ep_cost'])[0]:.2f}"
+                     f", samples {(ms(A['pcrpo']['total_env_steps'])[0] - es) / ms(A['pcrpo']['total_env_steps'])[0] * 100:.1f}% fewer.")
+    if base:
+        lines.append(f"At equal samples ({t['espo_budget']:,.0f}, ESPO's total): EpRet / EpCost "
+                     + ", ".join(f"{a} {ms(A[a]['ep_ret_at_espo_budget'])[0]:.2f} / "
+                                 f"{ms(A[a]['ep_cost_at_espo_budget'])[0]:.2f}" for a in A)
+                     + ".")
+    et = ms(e["wall_time_s"])[0]
+    trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
+    if trpo_like:
+        bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0]
+        lines.append(f"Wall clock: ESPO {et:.0f}s per run vs {bt:.0f}s for the TRPO-based "
+                     f"baselines ({(bt - et) / bt * 100:.1f}% less; paper: 21-38% less)"
+                     + (f", PPO-Lagrangian {ms(A['ppo_lag']['wall_time_s'])[0]:.0f}s"
+                        if "ppo_lag" in A else "") + ".")
+    return lines
+
+
+# --------------------------------------------------------------------------- main
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=None, help=f"default: {' '.join(TASKS)}")
+    p.add_argument("--algos", nargs="+", default=None, help=f"default: {' '.join(ALGOS)}")
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="default: 0 1 2")
+    p.add_argument("--epochs", type=int, default=None, help="updates per run (default 60)")
+    p.add_argument("--steps-per-epoch", type=int, default=None,
+                   help="base sample size X (default 2000)")
+    p.add_argument("--jobs", type=int, default=2, help="training processes at once (default 2)")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"output folder (default {DEFAULT_OUT.relative_to(REPO)}; "
+                        "--quick: .../quick)")
+    p.add_argument("--report-only", action="store_true",
+                   help="rebuild the report from the .mcap files in OUT/runs")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke test: 1 seed, 4 epochs of X=400 (override with the options)")
+    args = p.parse_args(argv)
+    args.tasks = args.tasks or list(TASKS)
+    args.algos = args.algos or list(ALGOS)
+    args.seeds = args.seeds if args.seeds is not None else ([0] if args.quick else list(SEEDS))
+    args.epochs = args.epochs or (4 if args.quick else 60)
+    args.steps_per_epoch = args.steps_per_epoch or (400 if args.quick else 2000)
+    args.out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
+    if args.jobs < 1:
+        p.error("--jobs must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    out: Path = args.out.resolve()
+    runs_dir = out / "runs"
+    raw = sys.argv[1:] if argv is None else argv
+    try:
+        script = Path(__file__).resolve().relative_to(REPO)
+    except ValueError:
+        script = Path(__file__).resolve()
+    command = shlex.join([".venv/bin/python", str(script), *raw])
+    run_command = None
+    wall = None
+    load_note = ""
+    stamp = out / "run_command.json"
+    if not args.report_only:
+        load_start = loadavg()
+        t0 = time.perf_counter()
+        run_benchmark(args, runs_dir)
+        wall = time.perf_counter() - t0
+        load_note = f"{load_start} at the start, {loadavg()} at the end of the training"
+        run_command = command
+        out.mkdir(parents=True, exist_ok=True)
+        prev = json.loads(stamp.read_text()) if stamp.exists() else {}
+        stamp.write_text(json.dumps({"command": command, "finished": _dt.datetime.now()
+                                     .astimezone().isoformat(timespec="seconds"),
+                                     "wall_s": wall, "load": load_note,
+                                     "previous": prev or None}, indent=2) + "\n")
+    elif stamp.exists():
+        stamped = json.loads(stamp.read_text())
+        run_command, wall = stamped.get("command"), stamped.get("wall_s")
+        load_note = stamped.get("load", "")
+    paths = []
+    for task in args.tasks:
+        for algo in args.algos:
+            for seed in args.seeds:
+                mcap = runs_dir / f"{run_name(task, algo, seed)}.mcap"
+                state = mcap_state(mcap)
+                if state == "complete":
+                    paths.append(mcap)
+                else:
+                    say(f"report: {mcap.name} is {state}; left out")
+    if not paths:
+        raise SystemExit(f"no complete .mcap records under {runs_dir}")
+    say(f"report: loading {len(paths)} MCAP record(s)")
+    runs = [load_run(p) for p in paths]
+    res = write_report(out, runs, command, run_command, wall, load_note)
+    for task in res:
+        algos: dict[str, list[RunData]] = {}
+        for r in runs:
+            if r.task == task:
+                algos.setdefault(r.algo, []).append(r)
+        paper = PAPER.get(task)
+        sub = (f"paper: ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
+               f"{paper['baseline_samples'] / 1e6:.0f}M samples (-{paper['saving_pct']:g}%) "
+               f"over 500 epochs" if paper else "")
+        e = int(runs[0].meta.get("epochs", 0))
+        x = int(runs[0].meta.get("steps_per_epoch", 0))
+        sub += f"; here {e} epochs x X={x}, seeds {', '.join(sorted({r.seed for r in runs}))}"
+        plot_task(task, algos, res[task]["cost_limit"], out / f"{task}.png", sub)
+    say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
+        f"{', '.join(f'{t}.png' for t in res)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
