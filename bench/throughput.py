@@ -223,7 +223,8 @@ class RosLearner:
 
 
 # ------------------------------------------------------------------ measurements
-CASES = [("N=1", 1, 1), ("N=4", 4, 1), ("N=8", 8, 1), ("N=16", 16, 1), ("N=16 (2 sims)", 16, 2)]
+CASES = [("N=1", 1, 1), ("N=4", 4, 1), ("N=8", 8, 1), ("N=16", 16, 1), ("N=16 (2 sims)", 16, 2),
+         ("N=64", 64, 1)]
 
 
 def vector_steps_for(n: int, quick: bool) -> int:
@@ -419,33 +420,34 @@ def measure_train_runs(log) -> dict:
 
 # What an earlier run of this bench measured, and the profile's findings (kept in the report).
 NOTES = [
-    "- Before the change to espo_ros/ros/remote_env.py (same bench, same machine, 2 shared "
-    "cores, --quick): N=16 ROS/in-process 0.52 (3729 vs 7110 steps/s), ROS step median "
-    "3.45 ms; an A/B run of the original vs the new RemoteVectorEnv against the same sim "
-    "node, alternated 3x: original best 4580 steps/s (step median 3.0 ms), new best 5171 "
-    "steps/s (step median 2.33 ms), in-process 6804 steps/s.",
+    "- Earlier runs of this bench, on the same 2 cores while other benchmarks ran beside "
+    "it (load average up to 6), gave N=16 ratios of 0.52 (original RemoteVectorEnv) and "
+    "1.02 (after the change below). Those in-process figures were depressed by the load; "
+    "the table above is the quiet-machine measurement and the one to quote.",
     "- Profile (cProfile, bench/results/profile.md): with the original code the learner's "
     "executor thread woke twice per StepBatch (the subscription, then the reader's QoS "
     "event handlers' status condition) and rebuilt its wait set in Python each time, "
-    "competing for the GIL and the 2 CPUs with the thread that steps; the main thread then "
-    "waited on a threading.Condition for the executor's hand-off. Now the thread that calls "
-    "step takes the StepBatch itself from its own rcl wait set (the subscription sits in a "
-    "callback group no executor runs, without QoS event handlers): the executor woke 8 "
-    "times in 500 steps instead of ~1100.",
-    "- What is left is the lockstep limit: per vector step the learner waits for "
-    "publish (DDS, ~0.1-0.6 ms under load) + the sim's wake-up, rclpy executor pass, "
-    "physics (~0.1 ms per Hopper env) and publish + the learner's wake-up; the policy "
-    "forward (~0.3 ms) and the sim's physics never overlap, because step k+1's actions "
-    "need step k's observations. On this 2-core shared machine the DDS round trip costs "
-    "~0.7-1 ms per vector step (N=1: 1.07 ms vs 0.16 ms in-process), so the ratio is low at "
-    "N=1-4 and reaches ~0.9-1.0 at N=16, where physics dominates; two sim nodes run "
-    "physics on both cores in parallel and can beat the in-process loop.",
-    "- The sim side still runs rclpy.spin: its executor wakes twice per command (the "
-    "executor's own guard condition is triggered after every callback) and rebuilds its "
-    "wait set in Python; that happens after the answer is published, off the learner's "
-    "critical path, so the sim was left unchanged.",
-    "- Numbers are noisy: the machine is shared (load average up to 6 on 2 cores during "
-    "these runs); compare ratios within one run only.",
+    "competing for the GIL with the thread that steps, which then waited on a "
+    "threading.Condition for the hand-off. Now the stepping thread takes the StepBatch from "
+    "its own rcl wait set (espo_ros/ros/taker.py): the executor woke 8 times in 500 steps "
+    "instead of ~1100, and the same-load A/B gave 5171 vs 4580 steps/s at N=16.",
+    "- Tried without a gain (quiet machine, N=1 round trip 0.85-0.95 ms in every case): "
+    "the same taker on the sim's command path instead of rclpy.spin; Fast DDS publication "
+    "mode synchronous/asynchronous; SHM-only or UDP-only builtin transports; "
+    "SUBNET instead of LOCALHOST discovery.",
+    "- Inside the sim at N=64 (timed callback, quiet machine): env.step 7.48 ms against 6.44 "
+    "ms for the same SafeVectorEnv in the learner's process, the rest of the callback "
+    "(checks, conversion, publish) 0.33 ms, conversion alone 0.07 ms; a fresh process with "
+    "or without an rclpy node steps it in 6.1-6.3 ms. Why physics runs ~16% slower inside "
+    "the sim node was not found.",
+    "- What limits it: lockstep. Each vector step pays a fixed ~1.0-1.4 ms for the command "
+    "publish, DDS delivery, the sim's wake-up and conversion, the answer's publish and "
+    "delivery and the learner's wake-up (N=1: ROS step 1.2 ms vs 0.15 ms in-process), and "
+    "the policy forward never overlaps the sim's physics, since step k+1's actions need "
+    "step k's observations. The ratio is therefore physics / (physics + fixed cost): it "
+    "rises with N (see the N=64 row) and with the number of sim nodes, whose physics runs "
+    "in parallel on separate cores. The 0.85 (issue 3) and 0.9 (issue 5) goals at N=16 are "
+    "not met on this machine.",
 ]
 
 
@@ -543,7 +545,7 @@ def main() -> int:
                     help="skip part 5 (the two `espo train` runs)")
     ap.add_argument("--skip-epoch", action="store_true", help="skip part 3")
     ap.add_argument("--cases", default=None,
-                    help="comma-separated subset of: 1,4,8,16,16x2 (default all)")
+                    help="comma-separated subset of: 1,4,8,16,16x2,64 (default all)")
     ap.add_argument("--reps", type=int, default=None, help="reps per mode (default 2, 1 quick)")
     args = ap.parse_args()
     reps = args.reps or (1 if args.quick else 2)

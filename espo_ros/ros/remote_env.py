@@ -17,13 +17,11 @@ import time
 import numpy as np
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
-from rclpy.callback_groups import CallbackGroup
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.event_handler import SubscriptionEventCallbacks
 
 from espo_ros.ros.convert import command_msg, msg_to_step, spec_to_dict
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
+from espo_ros.ros.taker import SubscriptionTaker
 from espo_ros.vector_env import VectorStep
 
 
@@ -35,26 +33,11 @@ class SimMismatchError(RuntimeError):
     """The sim nodes found do not fit together or do not fit the run's settings."""
 
 
-class _TakenByStep(CallbackGroup):
-    """Keeps its entities out of every executor's wait set: ``step`` takes the StepBatch
-    messages itself. (An executor waiting on them, or on their QoS event handlers, wakes up
-    on every message and competes for the GIL and the CPU with the thread that steps.)"""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
-
-
 class _SimLink:
     """Publisher, subscriptions and the reset client of one sim namespace."""
 
     def __init__(self, node: Node, namespace: str, cond: threading.Condition,
-                 group: CallbackGroup):
+                 taker: SubscriptionTaker):
         ns = namespace.rstrip("/")
         self.namespace = ns or "/"
         self.cond = cond
@@ -64,10 +47,7 @@ class _SimLink:
         self.command_pub = node.create_publisher(CommandBatch, f"{ns}/learner/command",
                                                  STEP_QOS)
         node.create_subscription(EnvSpec, f"{ns}/sim/spec", self._on_spec, LATCHED_QOS)
-        self.step_sub = node.create_subscription(StepBatch, f"{ns}/sim/transitions",
-                                                 self._on_step, STEP_QOS, callback_group=group,
-                                                 event_callbacks=SubscriptionEventCallbacks(
-                                                     use_default_callbacks=False))
+        self.step_sub = taker.subscribe(StepBatch, f"{ns}/sim/transitions", STEP_QOS)
         self.reset_client = node.create_client(Reset, f"{ns}/sim/reset")
 
     def _on_spec(self, msg: EnvSpec) -> None:
@@ -75,20 +55,10 @@ class _SimLink:
             self.spec = spec_to_dict(msg)
             self.cond.notify_all()
 
-    def _on_step(self, msg: StepBatch) -> None:
-        with self.cond:
-            self.answers[msg.step_index] = msg
-            self.cond.notify_all()
-
     def take_all(self) -> None:
         """Moves every StepBatch that has arrived into ``answers`` (never blocks)."""
-        handle = self.step_sub.handle
-        with handle:
-            while True:
-                info = handle.take_message(StepBatch, False)
-                if info is None:
-                    return
-                self.answers[info[0].step_index] = info[0]
+        for msg in SubscriptionTaker.take_all(self.step_sub):
+            self.answers[msg.step_index] = msg
 
 
 class RemoteVectorEnv:
@@ -99,9 +69,8 @@ class RemoteVectorEnv:
         self.node = node
         self.step_timeout = step_timeout
         self.cond = threading.Condition()
-        group = _TakenByStep()
-        self.links = [_SimLink(node, ns, self.cond, group) for ns in namespaces]
-        self._wait_set = _rclpy.WaitSet(len(self.links), 0, 0, 0, 0, 0, node.context.handle)
+        self.taker = SubscriptionTaker(node)
+        self.links = [_SimLink(node, ns, self.cond, self.taker) for ns in namespaces]
         try:
             self._connect(connect_timeout)
         except BaseException:
@@ -202,7 +171,7 @@ class RemoteVectorEnv:
                     f"sim node(s) stopped answering: {names} gave no StepBatch within the "
                     f"step timeout of {self.step_timeout:g} s")
             # Short slices: a SIGINT is seen within 0.1 s (the wait itself is event-driven).
-            self._wait_for_answers(pending, min(left, 0.1))
+            self.taker.wait([link.step_sub for link in pending], min(left, 0.1))
         msgs = [link.answers.pop(link.next_step) for link in self.links]
         for link in self.links:
             link.next_step += 1
@@ -221,23 +190,5 @@ class RemoteVectorEnv:
             final_observations=finals,
             clipped_actions=sum(p.clipped_actions for p in parts))
 
-    def _wait_for_answers(self, links: list[_SimLink], timeout: float) -> None:
-        ws = self._wait_set
-        handles = [link.step_sub.handle for link in links]
-        for h in handles:
-            h.__enter__()
-        try:
-            with self.node.context.handle:
-                ws.clear_entities()
-                for h in handles:
-                    ws.add_subscription(h)
-                ws.wait(int(timeout * 1e9))
-        finally:
-            for h in handles:
-                h.__exit__(None, None, None)
-
     def close(self) -> None:
-        """Frees the wait set now: left to the garbage collector it could outlive the context."""
-        if self._wait_set is not None:
-            self._wait_set.destroy_when_not_in_use()
-            self._wait_set = None
+        self.taker.close()
