@@ -43,7 +43,7 @@ sys.path.insert(0, str(REPO))
 
 from espo_ros.config import build_config  # noqa: E402
 from espo_ros.recording import inspect as inspect_mcap  # noqa: E402
-from espo_ros.report import RunData, final_mean, load_run, summary  # noqa: E402
+from espo_ros.report import RunData, load_run, summary  # noqa: E402
 
 DEFAULT_OUT = REPO / "bench" / "results" / "sample_efficiency"
 TASKS = ("SafetyReacher-v4", "SafetyHopperVelocity-v1")

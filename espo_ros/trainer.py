@@ -21,7 +21,7 @@ from espo_ros.manipulation import (COST, LAGRANGIAN, REWARD, SOFT, SampleManipul
                                    combine_directions, cosine, crpo_mode, is_conflict,
                                    soft_region_mode)
 from espo_ros.networks import Critic, GaussianPolicy, RunningNormalizer
-from espo_ros.trpo import (fisher_vector_product, flat_grad, flat_params, line_search,
+from espo_ros.trpo import (fisher_vector_product, flat_grad, line_search,
                            mean_kl, natural_step)
 from espo_ros.vector_env import VectorEnvLike
 

@@ -70,10 +70,11 @@ class SimNode(Node):
         if self.params.idle_timeout > 0:
             self.create_timer(1.0, self.check_idle)
         self.publish_spec()
+        first = self.params.env_index_offset
+        last = first + self.params.num_envs - 1
         self.get_logger().info(
-            f"{self.params.task} x{self.params.num_envs} (envs "
-            f"{self.params.env_index_offset}..{self.params.env_index_offset + self.params.num_envs - 1}) "
-            f"ready; waiting for commands on {self.resolve_topic_name('learner/command')}")
+            f"{self.params.task} x{self.params.num_envs} (envs {first}..{last}) ready; "
+            f"waiting for commands on {self.resolve_topic_name('learner/command')}")
 
     def _read_params(self) -> SimParams:
         def declare(name, default, description, **ranges):

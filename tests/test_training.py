@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from espo_ros.checkpoint import CheckpointError, load_checkpoint
-from espo_ros.config import ALGORITHMS, ConfigError, build_config
+from espo_ros.config import ALGORITHMS, build_config
 from espo_ros.trainer import Trainer
 from espo_ros.vector_env import SafeVectorEnv
 
