@@ -167,8 +167,9 @@ class SimNode(Node):
 
     def destroy_node(self) -> None:
         if self.rejected or self.clipped_total:
-            self.get_logger().info(f"rejected commands: {self.rejected}, clipped action "
-                                   f"values: {self.clipped_total}")
+            # Printed, not logged: after Ctrl-C the context (and /rosout) is already gone.
+            print(f"sim_node {self.sim_id}: rejected commands: {self.rejected}, clipped "
+                  f"action values: {self.clipped_total}", flush=True)
         self.env.close()
         super().destroy_node()
 
