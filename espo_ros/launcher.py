@@ -85,9 +85,18 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
     return cmd
 
 
-def default_recording_path(run_dir: Path) -> Path:
-    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name."""
-    return run_dir.parent / f"{run_dir.name}.mcap"
+def new_recording_path(run_dir: Path) -> Path:
+    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name.
+
+    An existing record is never overwritten (a resumed run gets a file of its own)."""
+    run_dir = Path(run_dir).resolve()
+    path = run_dir.parent / f"{run_dir.name}.mcap"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    k = 1
+    while path.exists():
+        path = run_dir.parent / f"{run_dir.name}-resumed-{stamp}{'' if k == 1 else f'-{k}'}.mcap"
+        k += 1
+    return path
 
 
 def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list[str]:
@@ -176,7 +185,7 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
                                             stdout=log, stderr=subprocess.STDOUT,
                                             preexec_fn=_detached_child))
         if record:
-            path = Path(recording_path or default_recording_path(run_dir)).resolve()
+            path = Path(recording_path or new_recording_path(run_dir)).resolve()
             meta_file = run_dir / "run_metadata.json"
             meta_file.write_text(json.dumps(run_metadata(cfg, "ros", sys.argv)))
             log = open(run_dir / "recorder.log", "w")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from espo_ros.config import TrainConfig
-from espo_ros.launcher import default_recording_path
+from espo_ros.launcher import new_recording_path
 from espo_ros.run import (RunFolder, default_run_name, progress_printer, resume_trainer,
                           save_trainer)
 from espo_ros.trainer import Trainer
@@ -91,7 +91,7 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
         from espo_ros.inprocess_record import InprocessRecorder, RecordingVectorEnv
         from espo_ros.run_record import run_metadata
 
-        mcap = default_recording_path(path.resolve())
+        mcap = new_recording_path(path)
         print(f"espo: recording to {mcap}", flush=True)
         with InprocessRecorder(mcap, cfg, run_metadata(cfg, "inprocess")) as recorder:
             recorded_env = RecordingVectorEnv(env, recorder)
@@ -101,7 +101,7 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
                              [lambda row: recorder.write_update(row, trainer)])
             finally:
                 recorded_env.close()
-    print_run_summary(path, default_recording_path(path.resolve()) if record else None)
+    print_run_summary(path, mcap if record else None)
     return 0
 
 
@@ -111,7 +111,8 @@ def train_ros(cfg: TrainConfig, out: str | Path | None = None,
     from espo_ros.launcher import launch_training
 
     run_dir = run_folder_for(cfg, out, resume)
+    mcap = new_recording_path(run_dir) if record else None
     code = launch_training(cfg, run_dir=run_dir, resume=resume, sim_nodes=sim_nodes,
-                           record=record, step_timeout=step_timeout)
-    print_run_summary(run_dir, default_recording_path(run_dir.resolve()) if record else None)
+                           record=record, step_timeout=step_timeout, recording_path=mcap)
+    print_run_summary(run_dir, mcap)
     return code

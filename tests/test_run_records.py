@@ -213,3 +213,19 @@ def test_eval_refuses_a_record_whose_policy_is_a_pickle(tmp_path):
     assert done.returncode == 2
     assert "pickle" in done.stderr and "safetensors" in done.stderr
     assert not (tmp_path / "pwned").exists()
+
+
+def test_resumed_run_gets_its_own_record_and_keeps_the_first(tmp_path):
+    out = tmp_path / "run"
+    first = espo("train", "--inprocess", "--epochs", "1", "--steps-per-epoch", "400",
+                 "--num-envs", "4", "--set", "critic_iters=1", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    original = tmp_path / "run.mcap"
+    before = original.read_bytes()
+    again = espo("train", "--inprocess", "--resume", str(out), "--epochs", "2")
+    assert again.returncode == 0, again.stderr
+    assert original.read_bytes() == before  # nothing already recorded is lost
+    resumed = sorted(tmp_path.glob("run-resumed-*.mcap"))
+    assert len(resumed) == 1
+    stats = inspect(resumed[0]).topics["/espo/learner/stats"]
+    assert stats.message_count == 1
