@@ -14,8 +14,12 @@ task (``OUT/<task>.png``).
 Scaling. The paper runs 500 epochs of X = 16000 (Safety-MuJoCo) or 20000 (velocity) samples.
 Here X and the number of epochs are smaller (defaults 2000 and 60), zeta+, zeta-, h+, h- and b
 are exactly the presets' (config/<task>.yaml), and ``safety_start_epoch`` is the preset's
-scaled by epochs / 500 (Reacher: 40/500 of the epochs, rounded to nearest). The report states
-the scaling it used.
+scaled by epochs / 500 (Reacher: 40/500 of the epochs, rounded to nearest). The number of
+envs is set per task (``NUM_ENVS``; ``--num-envs TASK=N`` overrides) so that every update
+finishes at least one episode: SafetyReacher-v4 uses 1 env (its episodes always last 1000
+steps and an ESPO update can be X(1+zeta-) = 1400 samples), SafetyHopperVelocity-v1 8. Run
+names carry the env count when it is not 8 (``...-s0-e1``). The report states the scaling it
+used.
 """
 
 from __future__ import annotations
@@ -49,10 +53,30 @@ DEFAULT_OUT = REPO / "bench" / "results" / "sample_efficiency"
 TASKS = ("SafetyReacher-v4", "SafetyHopperVelocity-v1")
 ALGOS = ("espo", "pcrpo", "crpo", "trpo_lag", "ppo_lag")
 SEEDS = (0, 1, 2)
-NUM_ENVS = 8
+# Envs per task. Every update must finish at least one episode, or its mode is decided on
+# the stale last-100-episode window. SafetyReacher-v4 episodes always last 1000 steps (no
+# early termination) and an ESPO update can be as small as X(1+zeta-) = 2000 x 0.7 = 1400
+# samples: with N envs that is 1400/N steps per env, >= 1000 only for N = 1 (N = 2 gives 700,
+# and 8 envs 175-275, so an episode ended only every 4-6 updates). Episodes carry over between
+# updates, so any 1400 consecutive steps of one env contain at least one episode end.
+# SafetyHopperVelocity-v1 episodes terminate early (falls) and finish every update with 8.
+NUM_ENVS = {"SafetyReacher-v4": 1, "SafetyHopperVelocity-v1": 8}
+DEFAULT_NUM_ENVS = 8  # tasks not in the table; also the env count whose run names carry no suffix
+NUM_ENVS_WHY = {
+    "SafetyReacher-v4": "episodes always last 1000 steps and an ESPO update can be as small as "
+                        "X(1+zeta-) samples; 1 env makes that one run of >= 1000 steps, so every "
+                        "update finishes an episode",
+    "SafetyHopperVelocity-v1": "episodes usually terminate early (the hopper falls), so with "
+                               "8 envs nearly every update finishes several episodes; an update "
+                               "can finish none once a policy keeps the hopper up for longer "
+                               "than an env's 150-275 steps per update",
+}
 PAPER_EPOCHS = 500
 TARGET_FRACTIONS = (0.5, 0.8)
 SMOOTH = 3  # trailing updates averaged for the samples-to-target test
+# The headline uses the trainer's own final values when at most this share of a task's updates
+# finished no episode (their values are then the current policy's); otherwise the fresh ones.
+STALE_SHARE_MAX = 0.05
 
 # The paper's figures (shared/docs/espo-algorithm.md, "What the paper reports").
 PAPER = {
@@ -84,16 +108,19 @@ def espo_executable() -> list[str]:
     return [sys.executable, "-m", "espo_ros.cli"]
 
 
-def run_name(task: str, algo: str, seed: int) -> str:
-    return f"{task}-{algo}-s{seed}"
+def run_name(task: str, algo: str, seed: int, num_envs: int = DEFAULT_NUM_ENVS) -> str:
+    """Runs with the historical 8 envs keep their names; any other env count is in the name
+    (``...-e1``), so a run with another env count is never silently reused."""
+    suffix = "" if num_envs == DEFAULT_NUM_ENVS else f"-e{num_envs}"
+    return f"{task}-{algo}-s{seed}{suffix}"
 
 
 def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
-                  run_dir: Path) -> list[str]:
+                  run_dir: Path, num_envs: int = DEFAULT_NUM_ENVS) -> list[str]:
     start, _, _ = scaled_safety_start(task, epochs)
     return [*espo_executable(), "train", "--inprocess", "--task", task, "--algo", algo,
             "--seed", str(seed), "--epochs", str(epochs), "--steps-per-epoch", str(steps),
-            "--num-envs", str(NUM_ENVS), "--set", f"safety_start_epoch={start}",
+            "--num-envs", str(num_envs), "--set", f"safety_start_epoch={start}",
             "--out", str(run_dir)]
 
 
@@ -131,17 +158,20 @@ def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
-                name = run_name(task, algo, seed)
+                n_envs = args.num_envs[task]
+                name = run_name(task, algo, seed, n_envs)
                 run_dir, mcap = runs_dir / name, runs_dir / f"{name}.mcap"
                 state = mcap_state(mcap)
                 if state == "complete":
                     meta = inspect_mcap(mcap).metadata.get("espo_run", {})
                     if (meta.get("epochs") != str(args.epochs)
-                            or meta.get("steps_per_epoch") != str(args.steps_per_epoch)):
+                            or meta.get("steps_per_epoch") != str(args.steps_per_epoch)
+                            or meta.get("num_envs") != str(n_envs)):
                         raise SystemExit(
                             f"{mcap} exists with epochs={meta.get('epochs')} steps_per_epoch="
-                            f"{meta.get('steps_per_epoch')}, not {args.epochs}/"
-                            f"{args.steps_per_epoch}: use another --out or remove it")
+                            f"{meta.get('steps_per_epoch')} num_envs={meta.get('num_envs')}, "
+                            f"not {args.epochs}/{args.steps_per_epoch}/{n_envs}: use another "
+                            "--out or remove it")
                     say(f"skip {name}: {mcap.name} exists")
                     continue
                 if state == "partial":
@@ -149,7 +179,8 @@ def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
                     mcap.unlink()
                 if run_dir.exists():
                     shutil.rmtree(run_dir)
-                cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir)
+                cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir,
+                                    n_envs)
                 jobs.append((name, cmd, run_dir, mcap, runs_dir / f"{name}.log"))
     # Longest first (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
     jobs.sort(key=lambda j: (0 if "-ppo_lag-" in j[0] else 1))
@@ -294,7 +325,15 @@ def analyse(runs: list[RunData]) -> dict[str, Any]:
             for algo, members in algos.items():
                 hits = [samples_to_target(r, target, limit) for r in members]
                 per_algo[algo].setdefault("samples_to_target", {})[key] = hits
+        n_updates = sum(len(r.rows) for m in algos.values() for r in m)
+        n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
+        envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
         out[task] = {"cost_limit": limit, "config": cfg, "algos": per_algo,
+                     "num_envs": envs[0] if len(envs) == 1 else envs,
+                     "updates_total": n_updates, "updates_without_finished_episode": n_stale,
+                     "stale_share": n_stale / n_updates if n_updates else math.nan,
+                     "headline_values": "trainer" if n_updates
+                     and n_stale / n_updates <= STALE_SHARE_MAX else "fresh",
                      "espo_budget": budget,
                      "best_final_algo": best_algo, "best_final_ep_ret": best,
                      "initial_ep_ret": initial, "targets": targets}
@@ -440,8 +479,9 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     if wall_total_s is not None:
         md.append(f"- Benchmark wall clock (training of the last benchmark invocation; "
                   f"runs that already existed are not in it): {wall_total_s / 60:.1f} min")
-    md.append(f"- {len(runs)} runs, in-process (`--inprocess`), {NUM_ENVS} envs each, at most "
-              "2 training processes at once on this machine, which was shared with other "
+    env_note = ", ".join(f"{task} {t['num_envs']} env(s) per run" for task, t in res.items())
+    md.append(f"- {len(runs)} runs, in-process (`--inprocess`), {env_note} (see Scaling), at "
+              "most 2 training processes at once on this machine, which was shared with other "
               "work; wall-clock numbers are therefore noisy.\n")
 
     # ---- headline
@@ -458,25 +498,38 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
         et = ms(A["espo"]["wall_time_s"])[0]
         bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0] if trpo_like \
             else math.nan
-        best_base = max(base, key=lambda a: ms(A[a]["final_ep_ret"])[0]) if base else None
+        src = t["headline_values"]
+        kr, kc = (("trainer_final_ep_ret", "trainer_final_ep_cost") if src == "trainer"
+                  else ("final_ep_ret", "final_ep_cost"))
+        best_base = max(base, key=lambda a: ms(A[a][kr])[0]) if base else None
         paper = PAPER.get(task, {})
         rows.append([
             task, f"{es:,.0f} vs {bs:,.0f}", f"{fmt((bs - es) / bs * 100)}%",
             f"{paper.get('espo_samples', math.nan) / 1e6:.1f}M vs "
             f"{paper.get('baseline_samples', math.nan) / 1e6:.0f}M "
             f"(-{paper.get('saving_pct', math.nan):g}%)",
-            f"{pm(A['espo']['final_ep_ret'], '.1f')} / {pm(A['espo']['final_ep_cost'], '.1f')}",
-            (f"{best_base}: {pm(A[best_base]['final_ep_ret'], '.1f')} / "
-             f"{pm(A[best_base]['final_ep_cost'], '.1f')}") if best_base else "n/a",
+            f"{pm(A['espo'][kr], '.1f')} / {pm(A['espo'][kc], '.1f')}",
+            (f"{best_base}: {pm(A[best_base][kr], '.1f')} / "
+             f"{pm(A[best_base][kc], '.1f')}") if best_base else "n/a",
             f"{t['cost_limit']:g}",
+            f"{t['num_envs']}",
+            f"{t['updates_without_finished_episode']} of {t['updates_total']} "
+            f"({src})",
             f"{fmt(ms(A['espo']['mode_counts']['soft'])[0])} "
             f"({fmt(ms(A['espo']['top_ups'])[0])})",
             f"{fmt((bt - et) / bt * 100)}%"])
     md.append(table(["task", "samples ESPO vs baselines (mean)", "ESPO saving",
                      "paper (500 epochs)", "ESPO final EpRet / EpCost",
-                     "best baseline by final EpRet: EpRet / EpCost", "b",
+                     "best baseline by final EpRet: EpRet / EpCost", "b", "envs",
+                     "updates that finished no episode, all runs (final values from)",
                      "ESPO soft updates (top-ups)", "ESPO wall-time saving vs TRPO-based "
                      "baselines (paper: 21-38%)"], rows))
+    md.append("Final EpRet / EpCost = mean ± std over seeds of the mean over the last 10% of "
+              "the updates. 'trainer' = the trainer's own values (`espo_ros.report.summary`), "
+              f"used when at most {STALE_SHARE_MAX:.0%} of the task's updates finished no "
+              "episode, so that nearly every value is the mean of episodes finished in that "
+              "update; otherwise 'fresh' = over the updates that finished an episode only "
+              "(see the per-task tables).\n")
 
     # ---- scaling
     md.append("## Scaling against the paper\n")
@@ -485,8 +538,13 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
         cfg = t["config"]
         preset = build_config(task)
         start = cfg.get("safety_start_epoch")
+        n = t["num_envs"]
+        zp, zm = cfg.get("zeta_plus") or 0.0, cfg.get("zeta_minus") or 0.0
+        per_env = (f"{steps * (1 + zm) / n:,.0f} / {steps / n:,.0f} / "
+                   f"{steps * (1 + zp) / n:,.0f}" if isinstance(n, int) and n else "n/a")
         rows.append([task, f"{preset.epochs} x {preset.steps_per_epoch}",
-                     f"{epochs} x {steps}", f"{preset.safety_start_epoch} -> {start}",
+                     f"{epochs} x {steps}", f"{n}", per_env,
+                     f"{preset.safety_start_epoch} -> {start}",
                      f"{cfg.get('zeta_plus')} / {cfg.get('zeta_minus')}",
                      f"{cfg.get('h_plus')} / {cfg.get('h_minus')}", f"{cfg.get('cost_limit')}",
                      "yes" if (cfg.get("zeta_plus") == preset.zeta_plus
@@ -494,13 +552,35 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
                                and cfg.get("h_plus") == preset.h_plus
                                and cfg.get("h_minus") == preset.h_minus
                                and cfg.get("cost_limit") == preset.cost_limit) else "NO"])
-    md.append(table(["task", "paper epochs x X", "here epochs x X", "safety_start_epoch",
+    md.append(table(["task", "paper epochs x X", "here epochs x X", "num_envs",
+                     "steps per env per update: ESPO X(1+zeta-) / X / ESPO X(1+zeta+)",
+                     "safety_start_epoch",
                      "zeta+ / zeta-", "h+ / h-", "b", "zeta, h, b = preset"], rows))
     md.append(f"Budget per baseline run: {epochs} x {steps} = {epochs * steps:,} samples "
               f"({epochs * steps / (PAPER_EPOCHS * 16000) * 100:.2f}% of the paper's 8M Reacher "
               f"budget, {epochs * steps / (PAPER_EPOCHS * 20000) * 100:.2f}% of its 10M Hopper "
               "budget). `safety_start_epoch` is the preset's scaled by epochs/500, rounded to "
               "nearest. All other settings are the presets' (`config/<task>.yaml`).\n")
+    md.append("num_envs is set per task (`NUM_ENVS` in the script, `--num-envs TASK=N` "
+              "overrides) so that every env finishes at least one episode per update; an "
+              "update that finishes none reports, and decides its mode from, the mean of the "
+              "last 100 finished episodes, which can be many updates old. Episodes carry over "
+              "from one update to the next, so an env finishes an episode in every update "
+              "when its steps per update are at least the longest episode. Per task:\n")
+    for task, t in res.items():
+        why = NUM_ENVS_WHY.get(task, "") if t["num_envs"] == NUM_ENVS.get(task) else (
+            f"set by --num-envs (the script's default is "
+            f"{NUM_ENVS.get(task, DEFAULT_NUM_ENVS)})")
+        md.append(f"- {task}: {t['num_envs']} env(s){': ' + why if why else ''}. Updates that "
+                  f"finished no episode: {t['updates_without_finished_episode']} of "
+                  f"{t['updates_total']} over all its runs.")
+    if res.get("SafetyReacher-v4", {}).get("num_envs") == 1:
+        md.append("- An earlier version of this benchmark ran SafetyReacher-v4 with 8 envs "
+              "(175-275 steps per env per update against 1000-step episodes): about 46 of 60 "
+              "updates per run finished no episode, so most updates' modes were decided on "
+              "stale values. Those runs were replaced by the 1-env runs reported here (run "
+                  "names end in `-e1`).")
+    md.append("")
 
     for task, t in res.items():
         A = t["algos"]
@@ -623,24 +703,34 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     for task, t in res.items():
         idle = ms([v for a in t["algos"].values()
                    for v in a["updates_without_finished_episode"]])[0]
+        n = t["num_envs"]
         if idle >= 1:
             caveats.append(
-                f"{task}: on average {idle:.0f} of {epochs} updates per run finished no "
-                f"episode (episodes last up to 1000 steps and the {NUM_ENVS} envs share "
-                f"X = {steps} samples, i.e. {steps // NUM_ENVS} steps per env per update "
-                "before zeta); those updates report, and decide their mode from, the "
-                "EpRet/EpCost of the last 100 finished episodes (before any episode finished, "
-                "J_c is the cost rate x 1000), so the cost signal lags the policy.")
+                f"{task}: on average {idle:.1f} of {epochs} updates per run finished no "
+                f"episode (the {n} env(s) share X = {steps} samples, i.e. "
+                f"{steps / n:,.0f} steps per env per update before zeta); those updates "
+                "report, and decide their mode from, the EpRet/EpCost of the last 100 "
+                "finished episodes (before any episode finished, J_c is the cost rate x "
+                "1000), so there the cost signal lags the policy.")
+        if n == 1:
+            caveats.append(
+                f"{task}: with 1 env each update's episodes come from one env, i.e. 1-2 "
+                "episodes per update (the trainer's EpRet/EpCost are their mean), so the "
+                "per-update values are noisier than with many envs; the finals average the "
+                "last 10% of updates.")
     caveats.append(
         "Wall-clock time was measured with two training runs at once on 2 cores, with other "
         "work on the machine at the same time"
         + (f" (load average {load_note})" if load_note else "")
-        + "; compare it only roughly.")
+        + "; compare it only roughly, and only within a task: the runs of different tasks can "
+        "come from different benchmark invocations (see the start times above), and the load "
+        "average is the last invocation's.")
     md.append("\n".join(f"- {c}" for c in caveats) + "\n")
     (out / "README.md").write_text("\n".join(md))
     data = {"generated": now, "command": command, "run_command": run_command,
             "machine": machine, "epochs": epochs, "steps_per_epoch": steps,
-            "num_envs": NUM_ENVS, "target_fractions": list(TARGET_FRACTIONS),
+            "num_envs": {task: t["num_envs"] for task, t in res.items()},
+            "stale_share_max": STALE_SHARE_MAX, "target_fractions": list(TARGET_FRACTIONS),
             "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
             "wall_total_s": wall_total_s}
     (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
@@ -670,6 +760,10 @@ def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[
         ref = f" (paper: -{paper['saving_pct']:g}%)" if paper else ""
         lines.append(f"ESPO used {es:,.0f} samples on average against {bs:,.0f} for the "
                      f"baselines: {(bs - es) / bs * 100:.1f}% fewer{ref}.")
+    lines.append(f"{t['num_envs']} env(s) per run: {t['updates_without_finished_episode']} of "
+                 f"{t['updates_total']} updates (all runs) finished no episode; episodes "
+                 "finished per update (mean over seeds): " + ", ".join(
+                     f"{a} {ms(A[a]['episodes_per_update'])[0]:.1f}" for a in A) + ".")
     soft, conf, tops = (ms(e["mode_counts"]["soft"])[0], ms(e["soft_and_conflict"])[0],
                         ms(e["top_ups"])[0])
     start = e.get("safety_start_epoch") or 0
@@ -732,6 +826,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--epochs", type=int, default=None, help="updates per run (default 60)")
     p.add_argument("--steps-per-epoch", type=int, default=None,
                    help="base sample size X (default 2000)")
+    p.add_argument("--num-envs", action="append", default=[], metavar="TASK=N",
+                   help="envs for TASK (repeatable; default per task: "
+                        + ", ".join(f"{t}={n}" for t, n in NUM_ENVS.items()) + ")")
     p.add_argument("--jobs", type=int, default=2, help="training processes at once (default 2)")
     p.add_argument("--out", type=Path, default=None,
                    help=f"output folder (default {DEFAULT_OUT.relative_to(REPO)}; "
@@ -749,6 +846,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
+    envs = {t: NUM_ENVS.get(t, DEFAULT_NUM_ENVS) for t in args.tasks}
+    for item in args.num_envs:
+        task, sep, n = item.partition("=")
+        if not sep or not n.strip().isdigit() or int(n) < 1:
+            p.error(f"--num-envs wants TASK=N with N >= 1, got {item!r}")
+        envs[task.strip()] = int(n)
+    args.num_envs = envs
     return args
 
 
@@ -787,7 +891,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
-                mcap = runs_dir / f"{run_name(task, algo, seed)}.mcap"
+                mcap = runs_dir / f"{run_name(task, algo, seed, args.num_envs[task])}.mcap"
                 state = mcap_state(mcap)
                 if state == "complete":
                     paths.append(mcap)
@@ -809,7 +913,8 @@ def main(argv: list[str] | None = None) -> int:
                f"over 500 epochs" if paper else "")
         e = int(runs[0].meta.get("epochs", 0))
         x = int(runs[0].meta.get("steps_per_epoch", 0))
-        sub += f"; here {e} epochs x X={x}, seeds {', '.join(sorted({r.seed for r in runs}))}"
+        sub += (f"; here {e} epochs x X={x}, {res[task]['num_envs']} env(s), seeds "
+                f"{', '.join(sorted({r.seed for r in runs}))}")
         plot_task(task, algos, res[task]["cost_limit"], out / f"{task}.png", sub)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
         f"{', '.join(f'{t}.png' for t in res)}")
