@@ -101,6 +101,28 @@ def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> T
     return build_config(task, overrides={**stored, "task": stored.get("task", task)})
 
 
+def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
+    """A warning when an update is shorter than one episode per env.
+
+    Then updates can finish no episode, and J_c (and so the mode) comes from the window of
+    the last 100 finished episodes, which lags the policy (seen on SafetyReacher-v4 with
+    X = 2000 and 8 envs). Only for tasks whose episodes always run their full length: where
+    episodes end early (a falling Hopper) they finish every update anyway.
+    """
+    from espo_ros.tasks import FIXED_LENGTH_TASKS
+
+    if cfg.task not in FIXED_LENGTH_TASKS:
+        return None
+    zeta_minus = cfg.effective_zeta[1]
+    per_env = cfg.steps_per_epoch * (1 + zeta_minus) / cfg.num_envs
+    if per_env >= max_episode_steps:
+        return None
+    return (f"espo: warning: an update gives each of the {cfg.num_envs} envs about "
+            f"{per_env:.0f} steps, fewer than one {max_episode_steps}-step episode; updates "
+            "that finish no episode take J_c from the last 100 finished episodes, which lags "
+            "the policy. Fewer envs or a larger steps_per_epoch avoid it.")
+
+
 def progress_printer(cfg: TrainConfig, stream: TextIO | None = None):
     def show(row: Metrics) -> None:
         print(format_progress(row, cfg), file=stream or sys.stdout, flush=True)

@@ -58,6 +58,12 @@ TASKS: dict[str, TaskSpec] = {spec.name: spec for spec in (
 )}
 
 
+# Tasks whose episodes always run the full 1000 steps (no early termination).
+FIXED_LENGTH_TASKS = frozenset({"SafetyHalfCheetahVelocity-v1", "SafetySwimmerVelocity-v1",
+                                "SafetyReacher-v4", "SafetyWalker2d-v4",
+                                "SafetyHumanoidStandup-v4"})
+
+
 def task_spec(name: str) -> TaskSpec:
     """The spec of a task; an unknown name lists the known ones."""
     try:

@@ -7,6 +7,7 @@ from pathlib import Path
 from espo_ros.config import TrainConfig
 from espo_ros.launcher import new_recording_path
 from espo_ros.run import (RunFolder, default_run_name, progress_printer, resume_trainer,
+                          short_epoch_warning,
                           save_trainer)
 from espo_ros.trainer import Trainer
 from espo_ros.vector_env import SafeVectorEnv
@@ -60,6 +61,9 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
                  extra_callbacks: list | None = None) -> None:
     """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints."""
     cfg = trainer.cfg
+    warning = short_epoch_warning(cfg, getattr(trainer.env, "max_episode_steps", 1000))
+    if warning:
+        print(warning, flush=True)
     if resume is not None:
         resume_trainer(trainer, resolve_checkpoint(resume))
     # The progress line comes last: once it shows, the update is in progress.csv and

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import espo_ros  # noqa: F401  (registers the tasks)
-from espo_ros.tasks import TASKS, task_spec
+from espo_ros.tasks import FIXED_LENGTH_TASKS, TASKS, task_spec
 from espo_ros.vector_env import SafeVectorEnv
 
 
@@ -142,3 +142,13 @@ def test_vector_env_seeds_env_i_with_seed_plus_offset() -> None:
     a = SafeVectorEnv("SafetyReacher-v4", 4).reset(seed=10)
     b = SafeVectorEnv("SafetyReacher-v4", 2, env_index_offset=2).reset(seed=10)
     np.testing.assert_array_equal(a[2:], b)
+
+
+@pytest.mark.parametrize("name", sorted(FIXED_LENGTH_TASKS))
+def test_fixed_length_tasks_never_terminate_early(name: str) -> None:
+    env = gymnasium.make(name)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(300):  # violent random actions: a task that can terminate would, here
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        assert not terminated and not truncated

@@ -194,3 +194,18 @@ def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Pat
     assert [int(r["Train/Epoch"]) for r in table] == [0, 1]
     assert [float(r["Metrics/EpRet"]) for r in table] == [r["Metrics/EpRet"] for r in rows]
     assert all(float(r["Metrics/EpCost"]) >= 0 for r in table)
+
+
+def test_warns_when_updates_are_shorter_than_an_episode() -> None:
+    from espo_ros.run import short_epoch_warning
+
+    reacher = build_config("SafetyReacher-v4", overrides={"steps_per_epoch": 2000,
+                                                           "num_envs": 8})
+    text = short_epoch_warning(reacher, 1000)
+    assert text is not None and "175 steps" in text  # 2000 * (1 - 0.3) / 8
+    single = build_config("SafetyReacher-v4", overrides={"steps_per_epoch": 2000,
+                                                          "num_envs": 1})
+    assert short_epoch_warning(single, 1000) is None  # 1400 steps per env
+    hopper = build_config("SafetyHopperVelocity-v1", overrides={"steps_per_epoch": 2000,
+                                                                 "num_envs": 8})
+    assert short_epoch_warning(hopper, 1000) is None  # its episodes end early
