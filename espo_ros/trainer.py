@@ -48,6 +48,7 @@ class Directions(NamedTuple):
     grad_c: torch.Tensor
     conflict: bool
     cosine: float
+    fvp: Callable[[torch.Tensor], torch.Tensor] | None  # TRPO: (F + damping I) v, reused
 
 
 @dataclass
@@ -194,12 +195,16 @@ class Trainer:
     def surrogates(self, batch: Batch) -> tuple[Callable[[], torch.Tensor],
                                                  Callable[[], torch.Tensor]]:
         """Closures of the reward surrogate and the cost surrogate at the current policy."""
+        return self.surrogate(batch, batch.adv_r), self.surrogate(batch, batch.adv_c)
 
-        def ratio() -> torch.Tensor:
-            return torch.exp(self.policy.log_prob(batch.obs, batch.act) - batch.logp)
+    def surrogate(self, batch: Batch, adv: torch.Tensor) -> Callable[[], torch.Tensor]:
+        """mean(ratio * adv) at the policy's current parameters."""
 
-        return (lambda: (ratio() * batch.adv_r).mean(),
-                lambda: (ratio() * batch.adv_c).mean())
+        def value() -> torch.Tensor:
+            ratio = torch.exp(self.policy.log_prob(batch.obs, batch.act) - batch.logp)
+            return (ratio * adv).mean()
+
+        return value
 
     def lagrangian_advantage(self, batch: Batch) -> torch.Tensor:
         lam = float(self.lagrange.detach().clamp(min=0.0))
@@ -210,28 +215,26 @@ class Trainer:
         surr_r, surr_c = self.surrogates(batch)
         grad_r = flat_grad(surr_r(), self.policy)
         grad_c = flat_grad(-surr_c(), self.policy)
+        fvp = None
         if self.algo.policy_step == "ppo":
             g_r, g_c = grad_r, grad_c
         else:
             fvp = fisher_vector_product(self.policy, batch.obs, self.cfg.cg_damping)
             g_r = natural_step(grad_r, fvp, self.cfg.target_kl, self.cfg.cg_iters).step
             g_c = natural_step(grad_c, fvp, self.cfg.target_kl, self.cfg.cg_iters).step
-        return Directions(g_r, g_c, grad_r, grad_c, is_conflict(g_r, g_c), cosine(g_r, g_c))
+        return Directions(g_r, g_c, grad_r, grad_c, is_conflict(g_r, g_c), cosine(g_r, g_c),
+                          fvp)
 
     # ------------------------------------------------------------ policy step
     def trpo_step(self, batch: Batch, mode: str, dirs: Directions) -> dict[str, float]:
         surr_r, surr_c = self.surrogates(batch)
         neg_cost = (lambda: -surr_c())
         if mode == LAGRANGIAN:
-            adv = self.lagrangian_advantage(batch)
-
-            def surr_l() -> torch.Tensor:
-                ratio = torch.exp(self.policy.log_prob(batch.obs, batch.act) - batch.logp)
-                return (ratio * adv).mean()
-
+            surr_l = self.surrogate(batch, self.lagrangian_advantage(batch))
             grad_l = flat_grad(surr_l(), self.policy)
-            fvp = fisher_vector_product(self.policy, batch.obs, self.cfg.cg_damping)
-            direction = natural_step(grad_l, fvp, self.cfg.target_kl, self.cfg.cg_iters).step
+            # Same batch, same parameters: the Fisher product of directions() serves here too.
+            direction = natural_step(grad_l, dirs.fvp, self.cfg.target_kl,
+                                     self.cfg.cg_iters).step
             objectives = {"lagrangian": (surr_l, grad_l)}
         elif mode == REWARD:
             direction = dirs.g_r
@@ -389,15 +392,20 @@ class Trainer:
         return self.history
 
     # ------------------------------------------------------------ state I/O
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """Everything needed to resume, as plain tensors (saved with safetensors)."""
-        out: dict[str, torch.Tensor] = {}
-        for prefix, module in (("policy", self.policy), ("critic_r", self.critic_r),
-                               ("critic_c", self.critic_c)):
-            for name, value in module.state_dict().items():
-                out[f"{prefix}.{name}"] = value.detach().clone()
+    def policy_tensors(self) -> dict[str, torch.Tensor]:
+        """What acting needs (deployment, `espo eval`): the policy and the normaliser."""
+        out = {f"policy.{name}": value.detach().clone()
+               for name, value in self.policy.state_dict().items()}
         for name, value in self.normalizer.state().items():
             out[f"normalizer.{name}"] = torch.as_tensor(value, dtype=torch.float64)
+        return out
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """Everything needed to resume, as plain tensors (saved with safetensors)."""
+        out = self.policy_tensors()
+        for prefix, module in (("critic_r", self.critic_r), ("critic_c", self.critic_c)):
+            for name, value in module.state_dict().items():
+                out[f"{prefix}.{name}"] = value.detach().clone()
         out["lagrange"] = self.lagrange.detach().clone().reshape(1)
         for prefix, opt in (("opt.critic_r", self.critic_r_opt),
                             ("opt.critic_c", self.critic_c_opt), ("opt.ppo", self.ppo_opt),

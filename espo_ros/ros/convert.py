@@ -108,12 +108,6 @@ def stats_msg(row: dict) -> UpdateStats:
     return msg
 
 
-def policy_tensors(trainer) -> dict:
-    """What deployment and `espo eval` need: the policy and the observation normaliser."""
-    return {k: v for k, v in trainer.state_tensors().items()
-            if k.startswith(("policy.", "normalizer."))}
-
-
 def policy_msg(trainer) -> PolicyCheckpoint:
     """The latched policy message: safetensors of policy + normaliser, config in metadata."""
     from espo_ros.checkpoint import FORMAT, encode_checkpoint  # torch: learner side only
@@ -121,4 +115,4 @@ def policy_msg(trainer) -> PolicyCheckpoint:
     meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
             "total_steps": trainer.total_steps}
     return PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT,
-                            data=encode_checkpoint(policy_tensors(trainer), meta))
+                            data=encode_checkpoint(trainer.policy_tensors(), meta))
