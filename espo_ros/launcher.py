@@ -62,6 +62,11 @@ def ros_environment() -> dict[str, str]:
     return env
 
 
+def ros_list(values: list[str]) -> str:
+    """A string list as a `-p name:=value` argument (YAML flow style)."""
+    return yaml.safe_dump(values, default_flow_style=True).strip()
+
+
 def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
                 publish_clock: bool) -> list[str]:
     return [*executable("sim_node"), "--ros-args", "-r", f"__ns:={namespace}",
@@ -76,7 +81,7 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
                     wait_for_recorder: bool = False) -> list[str]:
     cmd = [*executable("learner_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
            "-p", f"config_file:={config_file}", "-p", f"run_dir:={run_dir}",
-           "-p", f"sim_namespaces:={yaml.safe_dump(namespaces, default_flow_style=True).strip()}",
+           "-p", f"sim_namespaces:={ros_list(namespaces)}",
            "-p", f"step_timeout:={float(step_timeout)}",
            "-p", f"wait_for_recorder:={'true' if wait_for_recorder else 'false'}"]
     if resume:
@@ -102,7 +107,7 @@ def new_recording_path(run_dir: Path) -> Path:
 def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list[str]:
     return [*executable("recorder_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
             "-p", f"output:={path}", "-p", f"metadata_file:={meta_file}",
-            "-p", f"sim_namespaces:={yaml.safe_dump(namespaces, default_flow_style=True).strip()}"]
+            "-p", f"sim_namespaces:={ros_list(namespaces)}"]
 
 
 def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:

@@ -7,7 +7,6 @@ and reports per topic what it received, wrote and found missing in the step sequ
 
 from __future__ import annotations
 
-import argparse
 import json
 import struct
 import sys
@@ -20,6 +19,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from espo_ros.ros.node_help import print_help_if_asked
 from espo_ros.recording import QosProfile, RunRecorder, qos_profiles_yaml
 from espo_ros.run_record import (RECORDING_REPORT, RUN_METADATA, GapTracker, RecordedTopic,
                                  message_class, run_topics)
@@ -141,10 +141,8 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
-    if any(a in ("-h", "--help") for a in argv[1:]):
-        argparse.ArgumentParser(prog="recorder_node", description=__doc__,
-                                epilog="parameters: output, sim_namespaces, metadata_file, "
-                                       "flush_period, compression").print_help()
+    if print_help_if_asked(argv, "recorder_node", __doc__, [
+            "output", "sim_namespaces", "metadata_file", "flush_period", "compression"]):
         return 0
     # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)

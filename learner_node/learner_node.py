@@ -8,7 +8,6 @@ stops answering within step_timeout.
 
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
 import threading
@@ -23,7 +22,8 @@ from rclpy.node import Node
 
 from espo_ros.config import (CONFIG_FIELDS, DEFAULT_TASK, ConfigError, TrainConfig,
                              build_config, field_docs)
-from espo_ros.ros.convert import policy_msg, policy_tensors, stats_msg  # noqa: F401
+from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.ros.convert import policy_msg, stats_msg  # noqa: F401
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.run import RunFolder, default_run_name
@@ -168,13 +168,10 @@ def spin_quietly(executor: SingleThreadedExecutor) -> None:
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
-    if any(a in ("-h", "--help") for a in argv[1:]):
-        argparse.ArgumentParser(
-            prog="learner_node", description=__doc__,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
-            epilog="parameters: config_file, run_dir, resume, sim_namespaces, step_timeout, "
-                   "connect_timeout, and every setting listed by the TrainConfig "
-                   f"({', '.join(k for k in CONFIG_FIELDS if k != 'preset')})").print_help()
+    if print_help_if_asked(argv, "learner_node", __doc__, [
+            "config_file", "run_dir", "resume", "sim_namespaces", "step_timeout",
+            "connect_timeout", "wait_for_recorder",
+            *(k for k in CONFIG_FIELDS if k != "preset")]):
         return 0
     # Our own signal handling: Ctrl-C / SIGTERM raise KeyboardInterrupt in the epoch loop while
     # the context stays valid, so the last stats and policy still reach the recorder.

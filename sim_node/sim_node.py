@@ -7,7 +7,6 @@ Topics (relative to the node's namespace, /espo by default):
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass
 
@@ -24,6 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from espo_ros.ros.node_help import print_help_if_asked
 from espo_ros.ros.convert import check_command, f64, step_to_msg
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
 from espo_ros.tasks import TASKS, task_spec
@@ -176,12 +176,8 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
-    if any(a in ("-h", "--help") for a in argv[1:]):
-        argparse.ArgumentParser(
-            prog="sim_node", description=__doc__,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
-            epilog="parameters (--ros-args -p NAME:=VALUE or --params-file FILE): task, "
-                   "num_envs, seed, env_index_offset, publish_clock, idle_timeout").print_help()
+    if print_help_if_asked(argv, "sim_node", __doc__, [
+            "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout"]):
         return 0
     rclpy.init(args=argv)
     code = 0
