@@ -1,16 +1,19 @@
 """ament_python package espo_ros (the library, the nodes and the ``espo`` CLI)."""
+import xml.etree.ElementTree as ET
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = 'espo_ros'
+# package.xml is the one place the version is written (ROS tools read it there).
+version = ET.parse('package.xml').getroot().findtext('version')
 
 setup(
     name=package_name,
-    version='0.1.0',
+    version=version,
     packages=find_packages(
         include=['espo_ros', 'espo_ros.*', 'sim_node', 'sim_node.*',
-                 'learner_node', 'learner_node.*']),
+                 'learner_node', 'learner_node.*', 'recorder_node', 'recorder_node.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -29,7 +32,7 @@ setup(
             'espo = espo_ros.cli:main',
             'sim_node = sim_node.sim_node:main',
             'learner_node = learner_node.learner_node:main',
-            'recorder_node = espo_ros.recorder_node:main',
+            'recorder_node = recorder_node.recorder_node:main',
         ],
     },
 )

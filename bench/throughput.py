@@ -233,8 +233,8 @@ def vector_steps_for(n: int, quick: bool) -> int:
 
 
 def measure_collect(quick: bool, reps: int, profile: bool, log) -> tuple[list[dict], dict]:
-    from espo_ros.trainer import Trainer
-    from espo_ros.vector_env import SafeVectorEnv
+    from espo_ros.algo.trainer import Trainer
+    from espo_ros.envs.vector_env import SafeVectorEnv
 
     tag = f"bench_x{os.getpid()}"
     sims: dict[str, list[Sim]] = {}
@@ -287,8 +287,8 @@ def measure_collect(quick: bool, reps: int, profile: bool, log) -> tuple[list[di
 
 
 def measure_epoch(log) -> dict:
-    from espo_ros.trainer import Trainer
-    from espo_ros.vector_env import SafeVectorEnv
+    from espo_ros.algo.trainer import Trainer
+    from espo_ros.envs.vector_env import SafeVectorEnv
 
     out = {}
     cfg = make_cfg(16, steps_per_epoch=4000)
@@ -324,7 +324,7 @@ def measure_profile(log) -> dict:
     """cProfile of a ROS collection at N=16: learner main thread, executor thread, sim."""
     import cProfile
 
-    from espo_ros.trainer import Trainer
+    from espo_ros.algo.trainer import Trainer
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     sim_out = str(RESULTS / "profile_sim.pstats")
@@ -362,7 +362,7 @@ def measure_profile(log) -> dict:
 
 
 def measure_train_runs(log) -> dict:
-    from espo_ros.recording import inspect
+    from espo_ros.record.reader import inspect
 
     out = {}
     base = Path(tempfile.mkdtemp(prefix="espo_bench_"))

@@ -1,7 +1,13 @@
-"""espo_ros: safe RL (ESPO) on ROS 2 Jazzy. Importing it registers the safe tasks."""
+"""espo_ros: safe reinforcement learning (ESPO) on ROS 2 Jazzy.
 
-from espo_ros.tasks import register_tasks
+Importing the package does nothing but name its version; the layers are sub-packages
+(see docs/architecture.md): ``contract``, ``envs``, ``config``, ``algo``, ``record``,
+``run``, ``ros``. Entry points call :func:`espo_ros.envs.register_tasks` themselves.
+"""
 
-register_tasks()
+from importlib.metadata import PackageNotFoundError, version
 
-__version__ = "0.1.0"
+try:
+    __version__ = version("espo_ros")  # package.xml is the one place it is written
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"

@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from espo_ros.config import ALGORITHMS, ConfigError, build_config, parse_set_options
-from espo_ros.tasks import TASKS
+from espo_ros.envs import register_tasks
+from espo_ros.envs.tasks import TASKS
+from espo_ros.envs.vector_env import SafeVectorEnv
+from espo_ros.record.reader import inspect, recover
+from espo_ros.record.report import load_run, summary, write_report
+from espo_ros.run.folder import resolve_checkpoint
 
 
 def add_train_options(parser: argparse.ArgumentParser) -> None:
@@ -40,19 +46,16 @@ def explicit_overrides(args: argparse.Namespace) -> dict:
 def config_from_args(args: argparse.Namespace):
     """Preset, config file, then command line; on --resume the run's stored config."""
     if getattr(args, "resume", None):
-        from espo_ros.run import config_from_checkpoint
-        from espo_ros.training import resolve_checkpoint
-
         if args.config:
             raise ConfigError("--config cannot be combined with --resume "
                               "(the run's stored config is used; override with --set)")
+        from espo_ros.run.session import config_from_checkpoint  # torch: resume only
+
         return config_from_checkpoint(resolve_checkpoint(args.resume), explicit_overrides(args))
     return build_config(args.task, args.config, explicit_overrides(args))
 
 
 def cmd_envs(_: argparse.Namespace) -> int:
-    from espo_ros.vector_env import SafeVectorEnv
-
     print(f"{'task':30s} {'obs':>4s} {'act':>4s} {'limit':>7s}  cost")
     for name, spec in TASKS.items():
         env = SafeVectorEnv(name, 1)
@@ -63,7 +66,9 @@ def cmd_envs(_: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from espo_ros.training import train_inprocess, train_ros
+    # torch, MuJoCo and (over ROS) the launcher: only for the commands that train.
+    from espo_ros.run.inprocess import train_inprocess
+    from espo_ros.run.launcher import train_ros
 
     if args.resume and not Path(args.resume).exists():
         raise ConfigError(f"--resume {args.resume}: no such checkpoint or run folder")
@@ -83,16 +88,12 @@ def _size(n: int) -> str:
 
 
 def _stamp(ns: int) -> str:
-    import time as _time
-
-    return (_time.strftime("%b %d %Y %H:%M:%S", _time.localtime(ns / 1e9))
+    return (time.strftime("%b %d %Y %H:%M:%S", time.localtime(ns / 1e9))
             + f".{(ns // 1_000_000) % 1000:03d} ({ns / 1e9:.9f})")
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     """What `ros2 bag info` shows, plus the run's summary."""
-    from espo_ros.recording import inspect
-
     info = inspect(args.file)
     if not info.profile and not info.topics:
         raise ValueError(f"{args.file} is not a readable MCAP file ({info.error})")
@@ -112,8 +113,6 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(f"\nINCOMPLETE: {args.file} has no summary/footer (recorder killed?); counts "
               f"come from a scan. Fix it with: espo recover {args.file} -o FIXED.mcap")
         return 1
-    from espo_ros.report import load_run, summary
-
     try:
         s = summary(load_run(args.file))
     except ValueError as err:
@@ -131,8 +130,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from espo_ros.report import write_report
-
     out = Path(args.out or "report")
     write_report([Path(p) for p in args.files], out)
     print((out / "report.txt").read_text())
@@ -141,7 +138,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from espo_ros.playback import evaluate
+    from espo_ros.run.evaluate import evaluate  # torch: only for this command
 
     result = evaluate(args.file, episodes=args.episodes, seed=args.seed,
                       deterministic=not args.stochastic)
@@ -154,7 +151,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from espo_ros.playback import replay
+    from espo_ros.ros.replay import replay  # rclpy: only for this command
 
     replay(args.file, rate=args.rate, topics=args.topics, loop=args.loop,
            wait_for_subscribers=args.wait)
@@ -162,8 +159,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from espo_ros.recording import recover
-
     if Path(args.output).resolve() == Path(args.file).resolve():
         raise ValueError("-o must name a new file: the damaged input is kept as it is")
     report = recover(args.file, args.output)
@@ -232,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    register_tasks()  # gymnasium.make("SafetyHopperVelocity-v1") works in what this runs
     try:
         return int(args.func(args) or 0)
     except ConfigError as err:

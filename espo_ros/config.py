@@ -15,7 +15,8 @@ from typing import Any
 
 import yaml
 
-from espo_ros.tasks import TASKS, task_spec
+from espo_ros.envs.tasks import TASKS, task_spec
+
 
 def _config_dir() -> Path:
     """``config/`` of a source checkout, else the installed ``share/espo_ros/config``."""

@@ -13,24 +13,36 @@ import sys
 import threading
 from pathlib import Path
 
-import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
 import rclpy
 from espo_msgs.msg import PolicyCheckpoint, UpdateStats
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from espo_ros.config import (CONFIG_FIELDS, DEFAULT_TASK, ConfigError, TrainConfig,
-                             build_config, field_docs)
+from espo_ros.algo.trainer import Metrics, Trainer
+from espo_ros.config import (
+    CONFIG_FIELDS,
+    DEFAULT_TASK,
+    ConfigError,
+    TrainConfig,
+    build_config,
+    field_docs,
+)
+from espo_ros.contract import (
+    EXIT_INTERRUPTED,
+    EXIT_SIM_TIMEOUT,
+    EXIT_USAGE,
+    LEARNER_POLICY,
+    LEARNER_STATS,
+    SIM_TRANSITIONS,
+    in_namespace,
+)
+from espo_ros.ros.convert import policy_msg, stats_msg
 from espo_ros.ros.node_help import print_help_if_asked
-from espo_ros.ros.convert import policy_msg, stats_msg  # noqa: F401
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
-from espo_ros.run import RunFolder, default_run_name
-from espo_ros.trainer import Metrics, Trainer
-from espo_ros.training import run_training
-
-EXIT_SIM_TIMEOUT = 3
+from espo_ros.run.folder import RunFolder, default_run_name
+from espo_ros.run.session import run_training
 
 
 class LearnerNode(Node):
@@ -55,8 +67,8 @@ class LearnerNode(Node):
                         "topic before the first step, so the record starts at step 0",
             **fixed))
         self.cfg = self._read_config()
-        self.stats_pub = self.create_publisher(UpdateStats, "learner/stats", STATS_QOS)
-        self.policy_pub = self.create_publisher(PolicyCheckpoint, "learner/policy",
+        self.stats_pub = self.create_publisher(UpdateStats, LEARNER_STATS, STATS_QOS)
+        self.policy_pub = self.create_publisher(PolicyCheckpoint, LEARNER_POLICY,
                                                 LATCHED_QOS)
 
     def param(self, name: str):
@@ -112,7 +124,7 @@ def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -
         return (all(pub.get_subscription_count() >= (1 if pub in (node.stats_pub,
                                                                  node.policy_pub) else 2)
                     for pub in ours)
-                and all(node.count_subscribers(f"{link.namespace.rstrip('/')}/sim/transitions")
+                and all(node.count_subscribers(in_namespace(link.namespace, SIM_TRANSITIONS))
                         >= 2 for link in env.links))
 
     deadline = time.monotonic() + timeout
@@ -189,19 +201,19 @@ def main(args: list[str] | None = None) -> int:
         spinner.start()
         code = run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
+        code = EXIT_INTERRUPTED
     except SimTimeoutError as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
         code = EXIT_SIM_TIMEOUT
     except (SimMismatchError, ConfigError, ValueError) as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
-        code = 2
+        code = EXIT_USAGE
     except Exception:
         # Ctrl-C can land inside an rclpy call (publish, wait), which then fails on the
         # shut-down context: that is the interrupt, not a crash.
         if rclpy.ok():
             raise
-        code = 130
+        code = EXIT_INTERRUPTED
     finally:
         if node is not None:
             node.flush_publishers()

@@ -11,23 +11,32 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-
-import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.contract import (
+    CLOCK,
+    DIAGNOSTICS,
+    EXIT_IDLE,
+    EXIT_OK,
+    EXIT_USAGE,
+    LEARNER_COMMAND,
+    SIM_RESET,
+    SIM_SPEC,
+    SIM_TRANSITIONS,
+)
+from espo_ros.envs.tasks import TASKS, task_spec
+from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.ros.convert import check_command, f64, step_to_msg
-from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
-from espo_ros.tasks import TASKS, task_spec
-from espo_ros.vector_env import SafeVectorEnv
+from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 
 
 @dataclass(frozen=True)
@@ -59,13 +68,13 @@ class SimNode(Node):
         self.last_seed = self.params.seed
         self.env.reset(self.params.seed)
 
-        self.spec_pub = self.create_publisher(EnvSpec, "sim/spec", LATCHED_QOS)
-        self.step_pub = self.create_publisher(StepBatch, "sim/transitions", STEP_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.clock_pub = (self.create_publisher(Clock, "/clock", STEP_QOS)
+        self.spec_pub = self.create_publisher(EnvSpec, SIM_SPEC, LATCHED_QOS)
+        self.step_pub = self.create_publisher(StepBatch, SIM_TRANSITIONS, STEP_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.clock_pub = (self.create_publisher(Clock, CLOCK, STEP_QOS)
                           if self.params.publish_clock else None)
-        self.create_subscription(CommandBatch, "learner/command", self.on_command, STEP_QOS)
-        self.create_service(Reset, "sim/reset", self.on_reset)
+        self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command, STEP_QOS)
+        self.create_service(Reset, SIM_RESET, self.on_reset)
         self.last_command_ns = self.get_clock().now().nanoseconds
         if self.params.idle_timeout > 0:
             self.create_timer(1.0, self.check_idle)
@@ -74,7 +83,7 @@ class SimNode(Node):
         last = first + self.params.num_envs - 1
         self.get_logger().info(
             f"{self.params.task} x{self.params.num_envs} (envs {first}..{last}) ready; "
-            f"waiting for commands on {self.resolve_topic_name('learner/command')}")
+            f"waiting for commands on {self.resolve_topic_name(LEARNER_COMMAND)}")
 
     def _read_params(self) -> SimParams:
         def declare(name, default, description, **ranges):
@@ -163,7 +172,7 @@ class SimNode(Node):
             self.get_logger().error(
                 f"no command for {idle:.1f} s (idle_timeout {self.params.idle_timeout} s); "
                 "shutting down")
-            raise SystemExit(4)
+            raise SystemExit(EXIT_IDLE)
 
     def destroy_node(self) -> None:
         if self.rejected or self.clipped_total:
@@ -180,7 +189,7 @@ def main(args: list[str] | None = None) -> int:
             "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout"]):
         return 0
     rclpy.init(args=argv)
-    code = 0
+    code = EXIT_OK
     node = None
     try:
         node = SimNode()
@@ -191,7 +200,7 @@ def main(args: list[str] | None = None) -> int:
         code = int(exc.code or 0)
     except ValueError as err:  # bad parameter
         print(f"sim_node: error: {err}", file=sys.stderr)
-        code = 2
+        code = EXIT_USAGE
     finally:
         if node is not None:
             node.destroy_node()

@@ -91,7 +91,6 @@ def procs():
 @pytest.fixture
 def ros_node():
     """An rclpy node in this test process, spun on a background executor."""
-    import espo_ros.ros  # noqa: F401
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 

@@ -7,8 +7,16 @@ import math
 import pytest
 import torch
 
-from espo_ros.manipulation import (COST, REWARD, SOFT, SampleManipulation, combine_directions,
-                                   crpo_mode, is_conflict, soft_region_mode)
+from espo_ros.algo.manipulation import (
+    COST,
+    REWARD,
+    SOFT,
+    SampleManipulation,
+    combine_directions,
+    crpo_mode,
+    is_conflict,
+    soft_region_mode,
+)
 
 
 def random_pair(conflict: bool, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

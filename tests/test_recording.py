@@ -1,4 +1,4 @@
-"""Tests for espo_ros.recording: definitions, QoS YAML, round trips, rosbag2 record, recovery."""
+"""espo_ros.record: definitions, QoS YAML, round trips, rosbag2 record, recovery."""
 
 from __future__ import annotations
 
@@ -15,18 +15,11 @@ from mcap.records import Footer
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
-from espo_ros.recording import (
-    DefinitionNotFoundError,
-    IncompleteRecordingError,
-    QosProfile,
-    RunRecorder,
-    inspect,
-    iter_messages,
-    qos_profile_yaml,
-    qos_profiles_yaml,
-    recover,
-    ros2_definition_text,
-)
+from espo_ros.contract import QosProfile
+from espo_ros.record.definitions import DefinitionNotFoundError, ros2_definition_text
+from espo_ros.record.qos import qos_profile_yaml, qos_profiles_yaml
+from espo_ros.record.reader import IncompleteRecordingError, inspect, iter_messages, recover
+from espo_ros.record.writer import RunRecorder
 
 REPO = Path(__file__).resolve().parents[1]
 SHARE = Path(sys.prefix) / "share"
@@ -502,5 +495,6 @@ def test_inspect_garbage_never_raises(tmp_path: Path) -> None:
 
 
 def test_module_is_ros_free() -> None:
-    code = "import sys, espo_ros.recording; assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    code = ("import sys, espo_ros.record.writer, espo_ros.record.reader; "
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)

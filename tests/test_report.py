@@ -1,4 +1,4 @@
-"""Tests for espo_ros.report: loading recordings, summaries, progress.csv, text report, plots."""
+"""espo_ros.record.report: loading recordings, summaries, progress.csv, text report, plots."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from espo_ros.recording import RunRecorder, qos_profile_yaml, recover
-from espo_ros.report import (
+from espo_ros.algo.trainer import METRIC_KEYS
+from espo_ros.record.qos import qos_profile_yaml
+from espo_ros.record.reader import recover
+from espo_ros.record.report import (
     STATS_TOPIC,
     RunData,
     final_mean,
@@ -24,7 +26,7 @@ from espo_ros.report import (
     summary,
     write_report,
 )
-from espo_ros.trainer import METRIC_KEYS
+from espo_ros.record.writer import RunRecorder
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_700_000_000 * 1_000_000_000
@@ -36,11 +38,10 @@ ESPO_MODES = ["reward"] * 8 + ["soft"] * 5 + ["cost"] * 5 + ["reward"] * 2
 @pytest.fixture(scope="module")
 def ros() -> tuple[Any, Any, Any]:
     """serialize_message, stats_msg and std_msgs String (imported here: they need rclpy)."""
-    import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
 
-    from learner_node.learner_node import stats_msg
+    from espo_ros.ros.convert import stats_msg
     return serialize_message, stats_msg, String
 
 

@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import node_executable
 
 SMALL = ["-p", "steps_per_epoch:=800", "-p", "critic_iters:=2"]
@@ -182,7 +181,7 @@ def test_learner_rejects_mismatched_num_envs(procs, tmp_path) -> None:
 
 
 def test_espo_train_passes_ctrl_c_on_and_shuts_down_cleanly(tmp_path: Path) -> None:
-    from espo_ros.recording import inspect
+    from espo_ros.record.reader import inspect
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--epochs", "100",

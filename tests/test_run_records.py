@@ -10,11 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from conftest import node_executable
-from espo_ros.recording import inspect, iter_messages
+from espo_ros.record.reader import inspect, iter_messages
 
 TRAIN = ["--epochs", "3", "--steps-per-epoch", "800", "--num-envs", "4",
          "--set", "critic_iters=2"]
@@ -130,7 +130,6 @@ def test_info_report_and_eval_read_both_modes_alike(recorded_runs, tmp_path):
 
 def test_replay_delivers_byte_identical_messages_in_order(recorded_runs, ros_node):
     from espo_msgs.msg import StepBatch
-
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     got: list[bytes] = []
@@ -192,12 +191,12 @@ def test_killed_recorder_file_is_recovered(procs, tmp_path):
 def test_eval_refuses_a_record_whose_policy_is_a_pickle(tmp_path):
     import pickle
 
-    import espo_ros.ros  # noqa: F401
     from espo_msgs.msg import PolicyCheckpoint
     from rclpy.serialization import serialize_message
 
-    from espo_ros.recording import RunRecorder
-    from espo_ros.run_record import LATCHED
+    from espo_ros.contract import LATCHED_QOS
+    from espo_ros.record.qos import qos_profiles_yaml
+    from espo_ros.record.writer import RunRecorder
 
     class Exploit:
         def __reduce__(self):
@@ -207,7 +206,7 @@ def test_eval_refuses_a_record_whose_policy_is_a_pickle(tmp_path):
     msg = PolicyCheckpoint(epoch=1, format="safetensors", data=pickle.dumps(Exploit()))
     with RunRecorder(path) as rec:
         cid = rec.add_channel("/espo/learner/policy", "espo_msgs/msg/PolicyCheckpoint",
-                              LATCHED.to_yaml_item())
+                              qos_profiles_yaml([LATCHED_QOS]))
         rec.write(cid, serialize_message(msg), 1, 1)
     done = espo("eval", str(path))
     assert done.returncode == 2

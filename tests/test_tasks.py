@@ -6,13 +6,14 @@ import gymnasium
 import numpy as np
 import pytest
 
-import espo_ros  # noqa: F401  (registers the tasks)
-from espo_ros.tasks import FIXED_LENGTH_TASKS, TASKS, task_spec
-from espo_ros.vector_env import SafeVectorEnv
+from espo_ros.envs import register_tasks
+from espo_ros.envs.tasks import FIXED_LENGTH_TASKS, TASKS, task_spec
+from espo_ros.envs.vector_env import SafeVectorEnv
 
 
 @pytest.mark.parametrize("name", list(TASKS))
 def test_every_task_is_registered_and_reports_nonnegative_cost(name: str) -> None:
+    register_tasks()
     env = gymnasium.make(name)
     env.reset(seed=0)
     for _ in range(5):

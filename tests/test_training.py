@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from espo_ros.checkpoint import CheckpointError, load_checkpoint
+from espo_ros.algo.checkpoint import CheckpointError, load_checkpoint
+from espo_ros.algo.trainer import Trainer
 from espo_ros.config import ALGORITHMS, build_config
-from espo_ros.trainer import Trainer
-from espo_ros.vector_env import SafeVectorEnv
+from espo_ros.envs.vector_env import SafeVectorEnv
 
 SMALL = {"steps_per_epoch": 800, "num_envs": 4, "epochs": 3, "critic_iters": 2}
 
@@ -115,7 +115,7 @@ def test_presets_hold_the_paper_values() -> None:
 
 
 def test_checkpoint_roundtrip_and_resume(tmp_path: Path) -> None:
-    from espo_ros.run import resume_trainer, save_trainer
+    from espo_ros.run.session import resume_trainer, save_trainer
 
     trainer, _ = short_run(epochs=2)
     path = save_trainer(trainer, tmp_path / "ckpt.safetensors")
@@ -179,7 +179,7 @@ def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Pat
     import csv
     import json
 
-    from espo_ros.run import RunFolder
+    from espo_ros.run.folder import RunFolder
 
     trainer, rows = short_run(epochs=2)
     folder = RunFolder(tmp_path, trainer.cfg)
@@ -197,7 +197,7 @@ def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Pat
 
 
 def test_warns_when_updates_are_shorter_than_an_episode() -> None:
-    from espo_ros.run import short_epoch_warning
+    from espo_ros.run.folder import short_epoch_warning
 
     reacher = build_config("SafetyReacher-v4", overrides={"steps_per_epoch": 2000,
                                                            "num_envs": 8})

@@ -6,10 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from espo_ros.buffer import compute_gae
-from espo_ros.networks import GaussianPolicy
-from espo_ros.trpo import (conjugate_gradient, fisher_vector_product, flat_grad, line_search,
-                           mean_kl, natural_step)
+from espo_ros.algo.buffer import compute_gae
+from espo_ros.algo.networks import GaussianPolicy
+from espo_ros.algo.trpo import (
+    conjugate_gradient,
+    fisher_vector_product,
+    flat_grad,
+    line_search,
+    mean_kl,
+    natural_step,
+)
 
 
 def test_gae_against_hand_computed_values() -> None:

@@ -11,7 +11,7 @@ import array
 import numpy as np
 from espo_msgs.msg import CommandBatch, EnvSpec, PolicyCheckpoint, StepBatch, UpdateStats
 
-from espo_ros.vector_env import VectorStep
+from espo_ros.envs.vector_env import VectorStep
 
 
 def f64(values: np.ndarray) -> array.array:
@@ -110,7 +110,7 @@ def stats_msg(row: dict) -> UpdateStats:
 
 def policy_msg(trainer) -> PolicyCheckpoint:
     """The latched policy message: safetensors of policy + normaliser, config in metadata."""
-    from espo_ros.checkpoint import FORMAT, encode_checkpoint  # torch: learner side only
+    from espo_ros.algo.checkpoint import FORMAT, encode_checkpoint  # torch: learner side only
 
     meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
             "total_steps": trainer.total_steps}

@@ -19,10 +19,11 @@ from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rclpy.node import Node
 
+from espo_ros.contract import LEARNER_COMMAND, SIM_RESET, SIM_SPEC, SIM_TRANSITIONS, in_namespace
+from espo_ros.envs.vector_env import VectorStep
 from espo_ros.ros.convert import command_msg, msg_to_step, spec_to_dict
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
 from espo_ros.ros.taker import SubscriptionTaker
-from espo_ros.vector_env import VectorStep
 
 
 class SimTimeoutError(RuntimeError):
@@ -44,11 +45,12 @@ class _SimLink:
         self.spec: dict | None = None
         self.answers: dict[int, StepBatch] = {}
         self.next_step = 0
-        self.command_pub = node.create_publisher(CommandBatch, f"{ns}/learner/command",
+        self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
                                                  STEP_QOS)
-        node.create_subscription(EnvSpec, f"{ns}/sim/spec", self._on_spec, LATCHED_QOS)
-        self.step_sub = taker.subscribe(StepBatch, f"{ns}/sim/transitions", STEP_QOS)
-        self.reset_client = node.create_client(Reset, f"{ns}/sim/reset")
+        node.create_subscription(EnvSpec, in_namespace(ns, SIM_SPEC), self._on_spec,
+                                 LATCHED_QOS)
+        self.step_sub = taker.subscribe(StepBatch, in_namespace(ns, SIM_TRANSITIONS), STEP_QOS)
+        self.reset_client = node.create_client(Reset, in_namespace(ns, SIM_RESET))
 
     def _on_spec(self, msg: EnvSpec) -> None:
         with self.cond:
@@ -88,13 +90,15 @@ class RemoteVectorEnv:
 
     def _connect(self, timeout: float) -> None:
         """Waits for every sim's EnvSpec and subscription, then checks they fit together."""
-        missing = lambda: [l.namespace for l in self.links if l.spec is None]  # noqa: E731
+        def missing() -> list[str]:
+            return [link.namespace for link in self.links if link.spec is None]
+
         try:
             self._wait(lambda: not missing(), timeout, "no EnvSpec from sim node(s)")
         except SimTimeoutError as err:
             raise SimTimeoutError(f"{err}: {', '.join(missing())} (is sim_node running in "
                                   "that namespace, in this ROS_DOMAIN_ID?)") from None
-        self.links.sort(key=lambda l: l.spec["env_index_offset"])
+        self.links.sort(key=lambda link: link.spec["env_index_offset"])
         first = self.links[0].spec
         offset = 0
         for link in self.links:
@@ -123,7 +127,8 @@ class RemoteVectorEnv:
             self._slices.append(slice(start, start + n))
             start += n
         # The command publisher must be matched before the first command, or it is lost.
-        self._wait(lambda: all(l.command_pub.get_subscription_count() > 0 for l in self.links),
+        self._wait(lambda: all(link.command_pub.get_subscription_count() > 0
+                               for link in self.links),
                    timeout, "sim node(s) not subscribed to their command topic")
 
     def reset(self, seed: int) -> np.ndarray:
@@ -131,7 +136,7 @@ class RemoteVectorEnv:
         futures = []
         for link in self.links:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
-                raise SimTimeoutError(f"reset service {link.namespace}/sim/reset not available "
+                raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
                                       f"within {self.step_timeout:g} s")
             futures.append(link.reset_client.call_async(Reset.Request(seed=int(seed))))
         deadline = time.monotonic() + self.step_timeout
@@ -156,17 +161,17 @@ class RemoteVectorEnv:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
         for link, sl in zip(self.links, self._slices):
             link.command_pub.publish(command_msg(actions[sl], link.next_step))
-        pending = [l for l in self.links if l.next_step not in l.answers]
+        pending = [link for link in self.links if link.next_step not in link.answers]
         deadline = time.monotonic() + self.step_timeout
         while pending:
             for link in pending:
                 link.take_all()
-            pending = [l for l in pending if l.next_step not in l.answers]
+            pending = [link for link in pending if link.next_step not in link.answers]
             if not pending:
                 break
             left = deadline - time.monotonic()
             if left <= 0:
-                names = ", ".join(f"{l.namespace} (step {l.next_step})" for l in pending)
+                names = ", ".join(f"{link.namespace} (step {link.next_step})" for link in pending)
                 raise SimTimeoutError(
                     f"sim node(s) stopped answering: {names} gave no StepBatch within the "
                     f"step timeout of {self.step_timeout:g} s")

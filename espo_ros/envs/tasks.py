@@ -6,8 +6,9 @@ convention); the cost is always >= 0. See ``shared/docs/safe-tasks.md`` for the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -155,9 +156,22 @@ def make_safe_env(task: str, **overrides: Any) -> gymnasium.Env:
     return wrapper(env)
 
 
+def gym_spec(task: str) -> gymnasium.envs.registration.EnvSpec:
+    """The Gymnasium spec of a task; ``gymnasium.make`` takes it with no registration."""
+    task_spec(task)  # an unknown name lists the known ones
+    return gymnasium.envs.registration.EnvSpec(
+        id=task, entry_point="espo_ros.envs.tasks:make_safe_env", kwargs={"task": task},
+        max_episode_steps=EPISODE_STEPS)
+
+
 def register_tasks() -> None:
-    """Registers every task with Gymnasium (idempotent)."""
+    """Registers every task with Gymnasium, so ``gymnasium.make(name)`` finds it.
+
+    An explicit call (the entry points make it), never a side effect of an import.
+    Idempotent.
+    """
     for name in TASKS:
         if name not in gymnasium.registry:
-            gymnasium.register(id=name, entry_point="espo_ros.tasks:make_safe_env",
-                               kwargs={"task": name}, max_episode_steps=EPISODE_STEPS)
+            spec = gym_spec(name)
+            gymnasium.register(id=spec.id, entry_point=spec.entry_point, kwargs=spec.kwargs,
+                               max_episode_steps=spec.max_episode_steps)

@@ -1,4 +1,5 @@
-"""A run folder: progress.csv (OmniSafe's layout), config.json, checkpoints; progress lines."""
+"""A run folder: progress.csv (OmniSafe's layout), config.json, checkpoint and record paths,
+the progress line per update and the summary at the end."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-from espo_ros.checkpoint import load_checkpoint, save_checkpoint
-from espo_ros.config import TrainConfig, build_config
-from espo_ros.trainer import METRIC_KEYS, Metrics, Trainer
+from espo_ros.algo.trainer import METRIC_KEYS, Metrics
+from espo_ros.config import TrainConfig
+from espo_ros.envs.tasks import FIXED_LENGTH_TASKS
 
 
 def default_run_name(cfg: TrainConfig) -> str:
@@ -71,36 +72,6 @@ class RunFolder:
         self._file.close()
 
 
-def checkpoint_meta(trainer: Trainer) -> dict:
-    return {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
-            "total_steps": trainer.total_steps, "next_samples": trainer.next_samples}
-
-
-def save_trainer(trainer: Trainer, path: Path) -> Path:
-    return save_checkpoint(path, trainer.state_tensors(), checkpoint_meta(trainer))
-
-
-def resume_trainer(trainer: Trainer, path: str | Path) -> None:
-    """Loads weights, optimisers and counters; the envs restart from a fresh seeded reset."""
-    tensors, meta = load_checkpoint(path)
-    trainer.load_state_tensors(tensors)
-    trainer.epoch = int(meta["epoch"])
-    trainer.total_steps = int(meta["total_steps"])
-    trainer.next_samples = int(meta["next_samples"])
-    # A fresh reset seeded by the epoch, so resumed episodes differ from the first ones.
-    trainer.reset_envs(trainer.cfg.seed + 7919 * trainer.epoch)
-
-
-def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> TrainConfig:
-    """The run's stored config, with overrides (typically a larger ``epochs``)."""
-    _, meta = load_checkpoint(path)
-    stored = dict(meta["config"])
-    stored.pop("preset", None)
-    task = stored.pop("task")
-    stored.update(overrides or {})
-    return build_config(task, overrides={**stored, "task": stored.get("task", task)})
-
-
 def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
     """A warning when an update is shorter than one episode per env.
 
@@ -109,8 +80,6 @@ def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
     X = 2000 and 8 envs). Only for tasks whose episodes always run their full length: where
     episodes end early (a falling Hopper) they finish every update anyway.
     """
-    from espo_ros.tasks import FIXED_LENGTH_TASKS
-
     if cfg.task not in FIXED_LENGTH_TASKS:
         return None
     zeta_minus = cfg.effective_zeta[1]
@@ -127,3 +96,58 @@ def progress_printer(cfg: TrainConfig, stream: TextIO | None = None):
     def show(row: Metrics) -> None:
         print(format_progress(row, cfg), file=stream or sys.stdout, flush=True)
     return show
+
+
+def resolve_checkpoint(resume: str | Path) -> Path:
+    path = Path(resume)
+    return path / "checkpoint.safetensors" if path.is_dir() else path
+
+
+def run_folder_for(cfg: TrainConfig, out: str | Path | None,
+                   resume: str | Path | None) -> Path:
+    if out is not None:
+        return Path(out)
+    if resume is not None:
+        return resolve_checkpoint(resume).parent
+    return Path("runs") / default_run_name(cfg)
+
+
+def new_recording_path(run_dir: Path) -> Path:
+    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name.
+
+    An existing record is never overwritten (a resumed run gets a file of its own)."""
+    run_dir = Path(run_dir).resolve()
+    path = run_dir.parent / f"{run_dir.name}.mcap"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    k = 1
+    while path.exists():
+        path = run_dir.parent / f"{run_dir.name}-resumed-{stamp}{'' if k == 1 else f'-{k}'}.mcap"
+        k += 1
+    return path
+
+
+def print_run_summary(run_dir: Path, mcap: Path | None) -> None:
+    """The end of a run at a glance, from its progress.csv (both modes write one)."""
+    path = Path(run_dir) / "progress.csv"
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    tail = rows[-max(1, math.ceil(len(rows) / 10)):]
+
+    def mean(key: str) -> float:
+        vals = [float(r[key]) for r in tail if r[key] not in ("", "nan")]
+        return sum(vals) / len(vals) if vals else math.nan
+
+    modes: dict[str, int] = {}
+    for r in rows:
+        modes[r["ESPO/Mode"]] = modes.get(r["ESPO/Mode"], 0) + 1
+    top_ups = sum(r["ESPO/ToppedUp"] == "True" for r in rows)
+    limit = float(rows[-1]["Metrics/CostLimit"])
+    cost = mean("Metrics/EpCost")
+    print(f"espo: summary: {len(rows)} updates, {rows[-1]['TotalEnvSteps']} env steps, "
+          f"final EpRet {mean('Metrics/EpRet'):.2f}, final EpCost {cost:.2f} "
+          f"({'within' if cost <= limit else 'above'} the limit {limit:g}), update modes "
+          f"{modes}, top-ups {top_ups}" + (f"; record {mcap}" if mcap else ""), flush=True)

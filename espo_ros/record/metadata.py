@@ -1,7 +1,8 @@
-"""What a run's MCAP record holds: topics, their types and QoS, and the run metadata.
+"""What a run's MCAP record says about itself: the run metadata and the loss report.
 
 Shared by the recorder node (ROS mode) and the in-process recorder, so both modes give
-files that `espo info/report/replay/eval` read alike.
+files that `espo info/report/replay/eval` read alike. The topics themselves are the
+contract's (:func:`espo_ros.contract.run_topics`).
 """
 
 from __future__ import annotations
@@ -9,59 +10,14 @@ from __future__ import annotations
 import json
 import platform
 import shlex
+import struct
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 from espo_ros.config import TrainConfig
-from espo_ros.recording import QosProfile, qos_profiles_yaml
-
-RUN_METADATA = "espo_run"
-RECORDING_REPORT = "espo_recording"
-STATS_TOPIC = "/espo/learner/stats"
-POLICY_TOPIC = "/espo/learner/policy"
-
-RELIABLE = QosProfile(reliability="reliable", durability="volatile", depth=1000)
-LATCHED = QosProfile(reliability="reliable", durability="transient_local", depth=1)
-STATS = QosProfile(reliability="reliable", durability="volatile", depth=1000)
-
-
-@dataclass(frozen=True)
-class RecordedTopic:
-    name: str
-    type_name: str  # pkg/msg/Type
-    qos: QosProfile
-
-    @property
-    def qos_yaml(self) -> str:
-        return qos_profiles_yaml([self.qos])
-
-
-def message_class(type_name: str):
-    """``espo_msgs/msg/StepBatch`` -> the generated class (imported on demand)."""
-    import importlib
-
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
-
-def run_topics(sim_namespaces: list[str]) -> list[RecordedTopic]:
-    """The topics of a run with sims in ``sim_namespaces`` (learner in /espo)."""
-    topics = []
-    for ns in sim_namespaces:
-        ns = ns.rstrip("/")
-        topics += [RecordedTopic(f"{ns}/sim/spec", "espo_msgs/msg/EnvSpec", LATCHED),
-                   RecordedTopic(f"{ns}/sim/transitions", "espo_msgs/msg/StepBatch", RELIABLE),
-                   RecordedTopic(f"{ns}/learner/command", "espo_msgs/msg/CommandBatch",
-                                 RELIABLE)]
-    topics += [RecordedTopic(STATS_TOPIC, "espo_msgs/msg/UpdateStats", STATS),
-               RecordedTopic(POLICY_TOPIC, "espo_msgs/msg/PolicyCheckpoint", LATCHED),
-               RecordedTopic("/clock", "rosgraph_msgs/msg/Clock", RELIABLE),
-               RecordedTopic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", RELIABLE)]
-    return topics
 
 
 def _git_commit() -> str:
@@ -126,3 +82,31 @@ class GapTracker:
                           f"written={written.get(topic, 0)} "
                           f"missing_in_sequence={self.missing.get(topic, 0)}")
         return out
+
+
+def _read_string_end(data: bytes, offset: int) -> int:
+    offset = (offset + 3) & ~3
+    (length,) = struct.unpack_from("<I", data, 4 + offset)
+    return offset + 4 + length
+
+
+def sequence_number(type_name: str, data: bytes) -> int | None:
+    """step_index (StepBatch, CommandBatch) or epoch (UpdateStats), from the raw CDR bytes.
+
+    Reading two fields by offset is far cheaper than deserialising every message. Layout
+    after the 4-byte encapsulation header (CDR alignment counts from there): Header (stamp:
+    2 x 4 bytes, frame_id: uint32 length + bytes), StepBatch's sim_id string, then the uint64
+    step_index (aligned to 8) or UpdateStats' uint32 epoch.
+    """
+    if not type_name.startswith("espo_msgs/msg/"):
+        return None
+    offset = _read_string_end(data, 8)  # after stamp (8 bytes): frame_id
+    if type_name.endswith("StepBatch"):
+        offset = _read_string_end(data, offset)  # sim_id
+    elif type_name.endswith("UpdateStats"):
+        offset = (offset + 3) & ~3
+        return struct.unpack_from("<I", data, 4 + offset)[0]
+    elif not type_name.endswith("CommandBatch"):
+        return None
+    offset = (offset + 7) & ~7
+    return struct.unpack_from("<Q", data, 4 + offset)[0]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from espo_ros.networks import GaussianPolicy
+from espo_ros.algo.networks import GaussianPolicy
 
 
 def flat_params(model: nn.Module) -> torch.Tensor:

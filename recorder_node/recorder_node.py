@@ -8,72 +8,27 @@ and reports per topic what it received, wrote and found missing in the step sequ
 from __future__ import annotations
 
 import json
-import struct
 import sys
 from pathlib import Path
 
-import espo_ros.ros  # noqa: F401  (sets AMENT_PREFIX_PATH before rclpy loads)
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from espo_ros.contract import (
+    DEEP_HISTORY,
+    LEARNER_POLICY,
+    RECORDING_REPORT,
+    RUN_METADATA,
+    Topic,
+    run_topics,
+)
+from espo_ros.record.metadata import GapTracker, sequence_number
+from espo_ros.record.qos import qos_profiles_yaml
+from espo_ros.record.writer import RunRecorder
 from espo_ros.ros.node_help import print_help_if_asked
-from espo_ros.recording import QosProfile, RunRecorder, qos_profiles_yaml
-from espo_ros.run_record import (RECORDING_REPORT, RUN_METADATA, GapTracker, RecordedTopic,
-                                 message_class, run_topics)
-
-
-def rclpy_qos(profile: QosProfile) -> QoSProfile:
-    # A deep reader history: a recorder that falls behind for a moment must not drop.
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=max(profile.depth, 1000),
-        reliability=ReliabilityPolicy.RELIABLE if profile.reliability == "reliable"
-        else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if profile.durability == "transient_local"
-        else DurabilityPolicy.VOLATILE)
-
-
-def offered_profile(qos) -> QosProfile:
-    """rosbag2's view of one publisher's QoS (rclpy QoSProfile -> our QosProfile)."""
-    def ns(duration) -> int:
-        return int(duration.nanoseconds) if duration.nanoseconds > 0 else 0
-
-    return QosProfile(reliability=int(qos.reliability), durability=int(qos.durability),
-                      history=int(qos.history), depth=int(qos.depth),
-                      deadline=ns(qos.deadline), lifespan=ns(qos.lifespan),
-                      liveliness=int(qos.liveliness),
-                      liveliness_lease_duration=ns(qos.liveliness_lease_duration),
-                      avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
-
-
-def _read_string_end(data: bytes, offset: int) -> int:
-    offset = (offset + 3) & ~3
-    (length,) = struct.unpack_from("<I", data, 4 + offset)
-    return offset + 4 + length
-
-
-def sequence_number(type_name: str, data: bytes) -> int | None:
-    """step_index (StepBatch, CommandBatch) or epoch (UpdateStats), from the raw CDR bytes.
-
-    Reading two fields by offset is far cheaper than deserialising every message. Layout
-    after the 4-byte encapsulation header (CDR alignment counts from there): Header (stamp:
-    2 x 4 bytes, frame_id: uint32 length + bytes), StepBatch's sim_id string, then the uint64
-    step_index (aligned to 8) or UpdateStats' uint32 epoch.
-    """
-    if not type_name.startswith("espo_msgs/msg/"):
-        return None
-    offset = _read_string_end(data, 8)  # after stamp (8 bytes): frame_id
-    if type_name.endswith("StepBatch"):
-        offset = _read_string_end(data, offset)  # sim_id
-    elif type_name.endswith("UpdateStats"):
-        offset = (offset + 3) & ~3
-        return struct.unpack_from("<I", data, 4 + offset)[0]
-    elif not type_name.endswith("CommandBatch"):
-        return None
-    offset = (offset + 7) & ~7
-    return struct.unpack_from("<Q", data, 4 + offset)[0]
+from espo_ros.ros.qos import message_class, offered_profile, rclpy_qos
 
 
 class RecorderNode(Node):
@@ -101,25 +56,28 @@ class RecorderNode(Node):
                                   metadata=metadata)
         self.gaps = GapTracker()
         self.channels: dict[str, int] = {}
-        self.topics = run_topics(list(self.get_parameter("sim_namespaces").value))
+        self.topics = run_topics(list(self.get_parameter("sim_namespaces").value),
+                                 learner_namespace=self.get_namespace())
         for topic in self.topics:
+            # A deep reader history: a recorder that falls behind for a moment must not drop.
             self.create_subscription(message_class(topic.type_name), topic.name,
-                                     self._callback(topic), rclpy_qos(topic.qos), raw=True)
+                                     self._callback(topic),
+                                     rclpy_qos(topic.qos, min_depth=DEEP_HISTORY), raw=True)
         self.create_timer(float(self.get_parameter("flush_period").value), self.writer.flush)
         self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
 
-    def _channel(self, topic: RecordedTopic) -> int:
+    def _channel(self, topic: Topic) -> int:
         """Created at the first message, when the publishers' offered QoS can be asked."""
         if topic.name not in self.channels:
             infos = self.get_publishers_info_by_topic(topic.name)
             qos_yaml = (qos_profiles_yaml([offered_profile(i.qos_profile) for i in infos])
-                        if infos else topic.qos_yaml)
+                        if infos else qos_profiles_yaml([topic.qos]))
             type_hash = str(infos[0].topic_type_hash) if infos else None
             self.channels[topic.name] = self.writer.add_channel(
                 topic.name, topic.type_name, qos_yaml, type_hash=type_hash)
         return self.channels[topic.name]
 
-    def _callback(self, topic: RecordedTopic):
+    def _callback(self, topic: Topic):
         def on_message(data: bytes, info: dict) -> None:
             self.gaps.count(topic.name)
             seq = sequence_number(topic.type_name, data)
@@ -127,7 +85,7 @@ class RecorderNode(Node):
                 self.gaps.sequence(topic.name, seq)
             self.writer.write(self._channel(topic), data, int(info["received_timestamp"]),
                               int(info["source_timestamp"]))
-            if topic.name.endswith("learner/policy"):
+            if topic.name.endswith(LEARNER_POLICY):
                 self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
         return on_message
 

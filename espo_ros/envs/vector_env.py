@@ -12,7 +12,7 @@ from typing import NamedTuple, Protocol
 import gymnasium
 import numpy as np
 
-from espo_ros.tasks import register_tasks, task_spec
+from espo_ros.envs.tasks import gym_spec, task_spec
 
 
 class VectorStep(NamedTuple):
@@ -49,12 +49,12 @@ class SafeVectorEnv:
     def __init__(self, task: str, num_envs: int, env_index_offset: int = 0):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        register_tasks()
         self.spec = task_spec(task)
         self.task = task
         self.num_envs = num_envs
         self.env_index_offset = env_index_offset
-        self.envs = [gymnasium.make(task, disable_env_checker=True) for _ in range(num_envs)]
+        gym = gym_spec(task)
+        self.envs = [gymnasium.make(gym, disable_env_checker=True) for _ in range(num_envs)]
         first = self.envs[0]
         self.obs_dim = int(np.prod(first.observation_space.shape))
         self.act_dim = int(np.prod(first.action_space.shape))

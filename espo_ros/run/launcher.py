@@ -7,6 +7,7 @@ discovery. Ctrl-C is passed on; every wait is bounded; the exit code is the lear
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import random
@@ -19,9 +20,17 @@ from pathlib import Path
 import yaml
 
 from espo_ros.config import TrainConfig
-from espo_ros.run_record import run_metadata
+from espo_ros.contract import DEFAULT_NAMESPACE, EXIT_INTERRUPTED, EXIT_OK, RECORDING_REPORT
+from espo_ros.record.metadata import run_metadata
+from espo_ros.record.reader import inspect
+from espo_ros.run.folder import (
+    new_recording_path,
+    print_run_summary,
+    resolve_checkpoint,
+    run_folder_for,
+)
 
-NAMESPACE = "/espo"
+NAMESPACE = DEFAULT_NAMESPACE
 STOP_TIMEOUT = 15.0
 
 
@@ -30,7 +39,7 @@ def executable(name: str) -> list[str]:
     installed = Path(sys.prefix) / "lib" / "espo_ros" / name
     if installed.exists():
         return [str(installed)]
-    module = {"recorder_node": "espo_ros.recorder_node"}.get(name, f"{name}.{name}")
+    module = {"recorder_node": "recorder_node.recorder_node"}.get(name, f"{name}.{name}")
     return [sys.executable, "-m", module]
 
 
@@ -85,23 +94,8 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
            "-p", f"step_timeout:={float(step_timeout)}",
            "-p", f"wait_for_recorder:={'true' if wait_for_recorder else 'false'}"]
     if resume:
-        from espo_ros.training import resolve_checkpoint
         cmd += ["-p", f"resume:={resolve_checkpoint(resume)}"]
     return cmd
-
-
-def new_recording_path(run_dir: Path) -> Path:
-    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name.
-
-    An existing record is never overwritten (a resumed run gets a file of its own)."""
-    run_dir = Path(run_dir).resolve()
-    path = run_dir.parent / f"{run_dir.name}.mcap"
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    k = 1
-    while path.exists():
-        path = run_dir.parent / f"{run_dir.name}-resumed-{stamp}{'' if k == 1 else f'-{k}'}.mcap"
-        k += 1
-    return path
 
 
 def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list[str]:
@@ -110,33 +104,16 @@ def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list
             "-p", f"sim_namespaces:={ros_list(namespaces)}"]
 
 
-def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
-    """Waits (bounded) until a child has logged ``text``; fails if it died first."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if log.exists() and text in log.read_text(errors="replace"):
-            return
-        if proc.poll() is not None:
-            raise RuntimeError(f"{proc.args[0]} exited with {proc.returncode} at start; "
-                               f"see {log}")
-        time.sleep(0.05)
-    raise RuntimeError(f"{proc.args[0]} did not start within {timeout:g} s; see {log}")
-
-
 def _detached_child() -> None:
     """preexec_fn of sims and recorder: out of the terminal's process group (the launcher
     stops them, after the learner, so the recorder sees the learner's last messages) and
     sent SIGINT by the kernel if the launcher dies, so nothing is left running."""
-    import ctypes
-
     os.setsid()
     ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)  # PR_SET_PDEATHSIG
 
 
 def _foreground_child() -> None:
     """preexec_fn of the learner: stays in the terminal's group, dies with the launcher."""
-    import ctypes
-
     ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)
 
 
@@ -162,6 +139,21 @@ def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT,
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+
+
+def recording_outcome(path: Path) -> str:
+    """What the record says about itself: the recorder's own loss report (espo_recording)."""
+    if not path.exists():
+        return f"espo: no record was written to {path}"
+    info = inspect(path)
+    report = info.metadata.get(RECORDING_REPORT)
+    if not info.complete or report is None:
+        return (f"espo: the record {path} is incomplete (the recorder did not finish it); "
+                f"repair a copy with `espo recover {path} -o FIXED.mcap`")
+    lost = [f"{topic}: {line}" for topic, line in sorted(report.items())
+            if "missing_in_sequence=0" not in line]
+    return (f"espo: recorded {len(report)} topics to {path}"
+            + (f"; LOST MESSAGES: {'; '.join(lost)}" if lost else ", nothing lost"))
 
 
 def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None = None,
@@ -200,8 +192,8 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
                                         preexec_fn=_detached_child)
             helpers.append(recorder)
             print(f"espo: recording to {path}", flush=True)
-            # The recorder must be subscribed before the first step, or the start is lost.
-            wait_for_line(run_dir / "recorder.log", "recording", recorder, 60.0)
+            # No wait here: the learner (wait_for_recorder) starts stepping only once the
+            # recorder has subscribed to every run topic, and gives up after its timeout.
         learner = subprocess.Popen(
             learner_command(config_file, run_dir, namespaces, step_timeout, resume,
                             wait_for_recorder=record), env=env,
@@ -209,7 +201,7 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
         code = learner.wait()
     except KeyboardInterrupt:
         # The terminal sent SIGINT to the whole group; give the learner time to finish.
-        code = 130
+        code = EXIT_INTERRUPTED
         if learner is not None:
             stop([learner], already_interrupted=True)
     finally:
@@ -217,14 +209,19 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
         for log in logs:
             log.close()
     if record:
-        report = [line.strip() for line in
-                  (run_dir / "recorder.log").read_text(errors="replace").splitlines()
-                  if line.startswith("recorder: ")]
-        lost = [line for line in report if "missing_in_sequence=0" not in line]
-        print(f"espo: recorded {len(report)} topics to {path}"
-              + (f"; LOST MESSAGES: {'; '.join(lost)}" if lost else ", nothing lost"),
-              flush=True)
-    if code not in (0, 130):
+        print(recording_outcome(path), flush=True)
+    if code not in (EXIT_OK, EXIT_INTERRUPTED):
         print(f"espo: learner exited with status {code}; sim logs in {run_dir}",
               file=sys.stderr)
+    return code
+
+
+def train_ros(cfg: TrainConfig, out: str | Path | None = None,
+              resume: str | Path | None = None, sim_nodes: int = 1, record: bool = True,
+              step_timeout: float = 10.0) -> int:
+    run_dir = run_folder_for(cfg, out, resume)
+    mcap = new_recording_path(run_dir) if record else None
+    code = launch_training(cfg, run_dir=run_dir, resume=resume, sim_nodes=sim_nodes,
+                           record=record, step_timeout=step_timeout, recording_path=mcap)
+    print_run_summary(run_dir, mcap)
     return code

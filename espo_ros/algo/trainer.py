@@ -9,21 +9,30 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from espo_ros.buffer import Batch, RolloutBuffer
+from espo_ros.algo.buffer import Batch, RolloutBuffer
+from espo_ros.algo.manipulation import (
+    COST,
+    LAGRANGIAN,
+    REWARD,
+    SOFT,
+    SampleManipulation,
+    combine_directions,
+    cosine,
+    crpo_mode,
+    is_conflict,
+    soft_region_mode,
+)
+from espo_ros.algo.networks import Critic, GaussianPolicy, RunningNormalizer
+from espo_ros.algo.trpo import fisher_vector_product, flat_grad, line_search, mean_kl, natural_step
 from espo_ros.config import TrainConfig
-from espo_ros.manipulation import (COST, LAGRANGIAN, REWARD, SOFT, SampleManipulation,
-                                   combine_directions, cosine, crpo_mode, is_conflict,
-                                   soft_region_mode)
-from espo_ros.networks import Critic, GaussianPolicy, RunningNormalizer
-from espo_ros.trpo import (fisher_vector_product, flat_grad, line_search,
-                           mean_kl, natural_step)
-from espo_ros.vector_env import VectorEnvLike
+from espo_ros.envs.vector_env import VectorEnvLike
 
 Metrics = dict[str, float | int | str | bool]
 # Columns of progress.csv, in order: OmniSafe's names first, then ESPO's own.

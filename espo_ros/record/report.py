@@ -28,8 +28,8 @@ from matplotlib.ticker import MaxNLocator
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from espo_ros.recording import inspect
-from espo_ros.trainer import METRIC_KEYS
+from espo_ros.algo.trainer import METRIC_KEYS
+from espo_ros.record.reader import inspect
 
 __all__ = [
     "BOOL_KEYS",
@@ -147,7 +147,7 @@ def _as_float(value: Any) -> float:
 
 def _recover_hint(path: Path) -> str:
     return (f"if the run crashed or is still being written, repair a copy with "
-            f"`espo recover {path} -o FIXED.mcap` (espo_ros.recording.recover) and load that")
+            f"`espo recover {path} -o FIXED.mcap` (espo_ros.record.reader.recover) and load that")
 
 
 def _check_recording(path: Path) -> dict[str, str]:
@@ -535,7 +535,7 @@ def write_config_json(run: RunData, path: Path) -> Path:
         config: Any = json.loads(run.meta["config"])
     except (KeyError, json.JSONDecodeError):
         config = {k: v for k, v in run.meta.items() if k not in ("config", "versions")}
-    from espo_ros.run import omnisafe_config
+    from espo_ros.run.folder import omnisafe_config
 
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(omnisafe_config(config), indent=2, default=str) + "\n")

@@ -1,0 +1,1 @@
+"""The learning algorithms: one trainer, its parts, and the registry that picks them. No ROS."""

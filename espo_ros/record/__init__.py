@@ -1,0 +1,1 @@
+"""Run records: MCAP files rosbag2, Foxglove and the mcap tools read. No ROS, no torch."""

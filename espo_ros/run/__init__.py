@@ -1,0 +1,1 @@
+"""Orchestration: run folders, in-process runs, the ROS process launcher, evaluation."""

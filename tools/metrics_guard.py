@@ -1,0 +1,116 @@
+#!/usr/bin/env python3
+"""Guard for structural changes: every algorithm's metrics, before and after, bit for bit.
+
+``snapshot DIR`` trains every algorithm of the registry on two tasks (plus the sample-timing
+variants) in-process through the real ``espo train`` command and keeps each run's
+progress.csv without its wall-clock columns (Time/*). ``compare A B`` says which runs differ.
+A refactor that changes no behaviour gives identical files:
+
+    python tools/metrics_guard.py snapshot /tmp/before      # on the old commit
+    python tools/metrics_guard.py snapshot /tmp/after       # on the new one
+    python tools/metrics_guard.py compare /tmp/before /tmp/after
+
+Runs go through the CLI (``python -m espo_ros.cli``) so the script works on any commit that
+has it; set PYTHONPATH to a checkout to snapshot that checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import csv
+import io
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ALGOS = ("espo", "pcrpo", "crpo", "trpo_lag", "ppo_lag", "espo_trpo_lag", "espo_crpo")
+SMALL = ["--epochs", "4", "--steps-per-epoch", "800", "--num-envs", "4",
+         "--set", "critic_iters=2", "--set", "ppo_iters=4"]
+# (name, task, extra settings): the Hopper preset as it is, Hopper with every update in the
+# soft region (b = 0, h+ = inf: conflicts decide top-ups), Reacher with the cost rule active.
+CASES = [
+    ("hopper", "SafetyHopperVelocity-v1", []),
+    ("hopper-soft", "SafetyHopperVelocity-v1",
+     ["--set", "cost_limit=0", "--set", "h_plus=.inf", "--set", "h_minus=0",
+      "--set", "zeta_plus=0.5"]),
+    ("reacher", "SafetyReacher-v4", ["--set", "safety_start_epoch=0"]),
+]
+VARIANTS = [  # sample timing and decay, for ESPO only
+    ("hopper-soft-next-epoch", "SafetyHopperVelocity-v1", "espo",
+     ["--set", "cost_limit=0", "--set", "h_plus=.inf", "--set", "h_minus=0",
+      "--set", "zeta_plus=0.5", "--set", "sample_timing=next_epoch",
+      "--set", "sample_decay=true"]),
+]
+
+
+def runs() -> list[tuple[str, str, str, list[str]]]:
+    out = [(f"{case}-{algo}", task, algo, extra)
+           for case, task, extra in CASES for algo in ALGOS]
+    out += [(f"{name}-{algo}", task, algo, extra) for name, task, algo, extra in VARIANTS]
+    return out
+
+
+def deterministic_csv(path: Path) -> str:
+    """progress.csv without the Time/* columns (the only ones that depend on the machine)."""
+    with open(path, newline="") as f:
+        table = list(csv.DictReader(f))
+    if not table:
+        return ""
+    keys = [k for k in table[0] if not k.startswith("Time/")]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(table)
+    return buf.getvalue()
+
+
+def train(name: str, task: str, algo: str, extra: list[str], out: Path) -> str:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--no-record",
+               "--task", task, "--algo", algo, *SMALL, *extra, "--out", str(Path(tmp) / "r")]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+        if done.returncode != 0:
+            raise SystemExit(f"{name}: espo train failed ({done.returncode}):\n{done.stderr}")
+        (out / f"{name}.csv").write_text(deterministic_csv(Path(tmp) / "r" / "progress.csv"))
+    return name
+
+
+def snapshot(out: Path, jobs: int) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    with cf.ThreadPoolExecutor(jobs) as pool:
+        for done in pool.map(lambda r: train(*r, out), runs()):
+            print(f"metrics_guard: {done}", flush=True)
+    print(f"metrics_guard: {len(runs())} runs in {out}")
+    return 0
+
+
+def compare(a: Path, b: Path) -> int:
+    names = sorted({p.name for p in a.glob("*.csv")} | {p.name for p in b.glob("*.csv")})
+    differ = [n for n in names
+              if not (a / n).exists() or not (b / n).exists()
+              or (a / n).read_bytes() != (b / n).read_bytes()]
+    for n in differ:
+        print(f"metrics_guard: DIFFERENT {n}")
+    print(f"metrics_guard: {len(names) - len(differ)} of {len(names)} runs identical")
+    return 1 if differ or not names else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    snap = sub.add_parser("snapshot")
+    snap.add_argument("out", type=Path)
+    snap.add_argument("--jobs", type=int, default=2)
+    cmp = sub.add_parser("compare")
+    cmp.add_argument("a", type=Path)
+    cmp.add_argument("b", type=Path)
+    args = parser.parse_args(argv)
+    if args.command == "snapshot":
+        return snapshot(args.out, args.jobs)
+    return compare(args.a, args.b)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
