@@ -2,7 +2,9 @@
 # espo_msgs interfaces into it, install espo_ros (editable), run tests / the demo.
 #
 #   make setup            # .venv from nothing (idempotent; a no-op run takes seconds)
-#   make test             # setup, then pytest
+#   make lint             # setup, then ruff (style, import order) and import-linter (layers)
+#   make test             # setup, then pytest (every test)
+#   make test-fast        # setup, then the tests that need no ROS process and no long run
 #   make demo             # setup, then a short training run over ROS 2
 #   make setup VENV=/tmp/v1   # any other environment path
 #
@@ -30,7 +32,7 @@ PKG_SRCS := setup.py setup.cfg package.xml resource/espo_ros tools/install_ros_l
 COLCON_ENV := PATH="$(V)/bin:$$PATH" AMENT_PREFIX_PATH="$(V)" CMAKE_PREFIX_PATH="$(V)" \
               COLCON_HOME="$(BUILDDIR)/colcon-home" PYTHONNOUSERSITE=1
 
-.PHONY: setup test demo clean distclean
+.PHONY: setup lint test test-fast demo clean distclean
 .DEFAULT_GOAL := setup
 
 setup: $(STAMPS)/espo_ros
@@ -71,8 +73,15 @@ $(STAMPS)/espo_ros: $(STAMPS)/espo_msgs $(PKG_SRCS)
 	@rm -rf espo_ros.egg-info
 	@touch $@
 
+lint: setup
+	$(V)/bin/ruff check .
+	$(V)/bin/lint-imports
+
 test: setup
 	$(VPY) -m pytest -q tests
+
+test-fast: setup
+	$(VPY) -m pytest -q -m "not ros and not slow" tests
 
 demo: setup
 	$(V)/bin/espo train --epochs 30 --steps-per-epoch 2000 --num-envs 8

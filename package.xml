@@ -18,8 +18,12 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Not in rosdep on every platform; install with pip (see requirements.lock.txt):
-       torch, mujoco, gymnasium, mcap, mcap-ros2-support, safetensors. -->
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- No rosdep key exists for these (rosdistro rosdep/python.yaml): install them with pip,
+       at the versions of requirements.lock.txt: mcap, mcap-ros2-support, safetensors. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Guard for structural changes: every algorithm's metrics, before and after, bit for bit.
+"""Guard for structural changes: every algorithm's metrics, before and after, value for value.
 
 ``snapshot DIR`` trains every algorithm of the registry on two tasks (plus the sample-timing
 variants) in-process through the real ``espo train`` command and keeps each run's
@@ -86,13 +86,22 @@ def snapshot(out: Path, jobs: int) -> int:
     return 0
 
 
+def table(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def compare(a: Path, b: Path) -> int:
+    """Same runs, same columns, same text of every value (the CSV's repr of each float).
+
+    The column order may differ (it is the order in which the trainer's parts report).
+    """
     names = sorted({p.name for p in a.glob("*.csv")} | {p.name for p in b.glob("*.csv")})
-    differ = [n for n in names
-              if not (a / n).exists() or not (b / n).exists()
-              or (a / n).read_bytes() != (b / n).read_bytes()]
-    for n in differ:
-        print(f"metrics_guard: DIFFERENT {n}")
+    differ = []
+    for n in names:
+        if not (a / n).exists() or not (b / n).exists() or table(a / n) != table(b / n):
+            differ.append(n)
+            print(f"metrics_guard: DIFFERENT {n}")
     print(f"metrics_guard: {len(names) - len(differ)} of {len(names)} runs identical")
     return 1 if differ or not names else 0
 
