@@ -346,7 +346,8 @@ def measure_profile(log) -> dict:
         st = pstats.Stats(stats_src, stream=s)
         st.strip_dirs().sort_stats("tottime").print_stats(n)
         text = s.getvalue()
-        return f"## {title}\n\n```\n{text[text.find('ncalls') - 60:] if 'ncalls' in text else text}\n```\n"
+        body = text[text.find("ncalls") - 60:] if "ncalls" in text else text
+        return f"## {title}\n\n```\n{body}\n```\n"
 
     parts = [f"# Profile of a ROS collection, N=16 (500 vector steps, profiled: "
              f"{res['env_steps_per_s']:.0f} env steps/s)\n"]
@@ -355,7 +356,8 @@ def measure_profile(log) -> dict:
     if Path(sim_out).exists():
         parts.append(top(sim_out, "sim node (rclpy.spin, whole life incl. start-up), by tottime"))
     else:
-        parts.append("## sim node\n\nno profile written:\n```\n" + sim.output()[-2000:] + "\n```\n")
+        parts.append("## sim node\n\nno profile written:\n```\n" + sim.output()[-2000:]
+                     + "\n```\n")
     (RESULTS / "profile.md").write_text("\n".join(parts))
     log(f"  profile written to {RESULTS / 'profile.md'}")
     return {"profiled_env_steps_per_s": res["env_steps_per_s"], "file": "bench/results/profile.md"}
@@ -554,7 +556,10 @@ def main() -> int:
         CASES[:] = [c for c in CASES if (f"{c[1]}x{c[2]}" if c[2] > 1 else str(c[1])) in keep]
 
     import rclpy
+    import torch
 
+    # The trainer leaves process-global torch state to the entry point (espo train does this).
+    torch.set_num_threads(make_cfg(1).torch_threads)
     print(f"bench: ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, {TASK}", flush=True)
     res = {"command": ".venv/bin/python " + " ".join(
                [os.path.relpath(sys.argv[0], REPO)] + sys.argv[1:]),

@@ -6,7 +6,9 @@ The same names are used by the ROS parameters, the YAML presets under ``config/`
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
 import math
 import sys
 from dataclasses import dataclass, field, fields
@@ -32,11 +34,18 @@ DEFAULT_TASK = "SafetyHopperVelocity-v1"
 
 @dataclass(frozen=True)
 class AlgoSpec:
-    """An algorithm as a setting of the one trainer."""
+    """An algorithm as a setting of the one trainer: the names of its parts.
 
-    cost_rule: str  # "gradient_manipulation" (PCRPO/ESPO), "switch" (CRPO), "lagrangian"
-    policy_step: str  # "trpo" or "ppo"
-    sample_manipulation: bool  # ESPO's adaptive sample count
+    The names are looked up in espo_ros/algo/registry.py (plain strings here, so that this
+    module needs no torch).
+    """
+
+    cost_rule: str
+    """gradient_manipulation (PCRPO/ESPO), switch (CRPO) or lagrangian."""
+    policy_step: str
+    """trpo or ppo."""
+    sample_manipulation: bool
+    """ESPO's adaptive sample count (off: zeta+ = zeta- = 0)."""
 
 
 ALGORITHMS: dict[str, AlgoSpec] = {
@@ -324,9 +333,6 @@ def build_config(task: str | None = None, config_file: str | Path | None = None,
 
 def field_docs() -> dict[str, str]:
     """The one-line docstring under each TrainConfig field (for ROS parameter descriptors)."""
-    import ast
-    import inspect
-
     tree = ast.parse(inspect.getsource(TrainConfig))
     docs: dict[str, str] = {}
     body = tree.body[0].body

@@ -7,8 +7,10 @@ import math
 import pytest
 import torch
 
+from espo_ros.algo.buffer import Batch
 from espo_ros.algo.manipulation import (
     COST,
+    LAGRANGIAN,
     REWARD,
     SOFT,
     SampleManipulation,
@@ -17,6 +19,9 @@ from espo_ros.algo.manipulation import (
     is_conflict,
     soft_region_mode,
 )
+from espo_ros.algo.policy_steps import Directions, Objective, PolicyStep
+from espo_ros.algo.registry import COST_RULES, POLICY_STEPS, Registry
+from espo_ros.config import ALGORITHMS, build_config
 
 
 def random_pair(conflict: bool, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -113,3 +118,104 @@ def test_decay_shrinks_h_and_zeta_per_epoch() -> None:
     assert sm.count(2, REWARD, False) == 16 * math.ceil(1000 * (1 - 0.4 * f) / 16)
     assert manipulation(decay=False).zetas(2) == (0.1, -0.4)
     assert manipulation(decay=True, h_plus=math.inf).soft_region(3)[0] == math.inf
+
+
+def test_sampler_tops_up_in_the_soft_region_with_a_conflict_and_reports_it() -> None:
+    sm = manipulation(cost_limit=25.0)
+    assert sm.first_count(0) == 608
+    assert sm.top_up(0, j_c=25.0, mode=SOFT, conflict=True, have=608) == 1104 - 608
+    assert sm.metrics() == {
+        "ESPO/SamplesUsed": 1104, "ESPO/NextSamples": 608, "ESPO/SoftRegion": True,
+        "ESPO/ToppedUp": True, "ESPO/SampleTiming": "top_up", "ESPO/h_plus": 9.0,
+        "ESPO/h_minus": -9.0, "ESPO/zeta_plus": 0.1, "ESPO/zeta_minus": -0.4}
+    assert sm.top_up(1, j_c=0.0, mode=REWARD, conflict=True, have=608) == 0
+    assert sm.metrics()["ESPO/SoftRegion"] is False and sm.metrics()["ESPO/ToppedUp"] is False
+
+
+def test_sampler_region_is_off_before_safety_start_and_next_epoch_sizes_the_next() -> None:
+    sm = manipulation(cost_limit=25.0, safety_start_epoch=3, timing="next_epoch")
+    assert sm.region_mode(25.0, 2) == REWARD and sm.region_mode(25.0, 3) == SOFT
+    assert sm.top_up(3, 25.0, SOFT, conflict=True, have=608) == 0  # never now
+    assert sm.next_samples == sm.first_count(4) == 1104
+    assert sm.metrics()["ESPO/SamplesUsed"] == 608
+
+
+class RecordingStep:
+    """A policy step that records what a cost rule asked of it."""
+
+    follows_directions = True
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def follow(self, batch, direction, objectives) -> None:
+        self.calls.append(("follow", direction, tuple(objectives)))
+
+    def ascend(self, batch, adv, dirs) -> None:
+        self.calls.append(("ascend", adv))
+
+
+def fake_directions(conflict: bool = True) -> Directions:
+    g_r, g_c = random_pair(conflict, seed=3)
+    none = Objective(lambda: torch.tensor(0.0), torch.zeros(50))
+    return Directions(g_r, g_c, none, none, conflict, 0.0, None)
+
+
+def rule(name: str, **overrides):
+    cfg = build_config(overrides={"cost_limit": 25.0, **overrides})
+    return COST_RULES.get(name)(cfg, SampleManipulation.from_config(cfg, 16))
+
+
+def test_gradient_manipulation_rule_picks_the_direction_of_its_mode() -> None:
+    espo, dirs, step = rule("gradient_manipulation"), fake_directions(), RecordingStep()
+    assert [espo.mode(j, 0) for j in (10.0, 25.0, 40.0)] == [REWARD, SOFT, COST]
+    for mode in (REWARD, COST, SOFT):
+        espo.update(step, None, mode, dirs, 25.0)
+    (_, d_r, o_r), (_, d_c, o_c), (_, d_s, o_s) = step.calls
+    assert d_r is dirs.g_r and o_r == ("reward",) and d_c is dirs.g_c and o_c == ("cost",)
+    torch.testing.assert_close(d_s, combine_directions(dirs.g_r, dirs.g_c, 0.5, 0.5))
+    assert o_s == ("reward", "cost")
+    assert espo.metrics() == {"ESPO/Mode": SOFT, "Metrics/LagrangeMultiplier":
+                              float(torch.tensor(0.001)), "ESPO/x_r": 0.5, "ESPO/x_c": 0.5}
+
+
+def test_switch_rule_is_crpo_after_the_warm_up() -> None:
+    crpo = rule("switch", crpo_distance=2.0, safety_start_epoch=1)
+    assert crpo.mode(100.0, 0) == REWARD
+    assert [crpo.mode(j, 1) for j in (27.0, 27.1)] == [REWARD, COST]
+
+
+def test_lagrangian_rule_raises_lambda_above_the_limit_then_ascends_its_advantage() -> None:
+    lag, step = rule("lagrangian"), RecordingStep()
+    assert lag.mode(0.0, 0) == LAGRANGIAN and not lag.needs_directions
+    adv_r, adv_c = torch.tensor([1.0, 2.0]), torch.tensor([3.0, -1.0])
+    batch = Batch(None, None, None, adv_r, adv_c, None, None, 0.0)
+    lag.update(step, batch, LAGRANGIAN, fake_directions(), j_c=40.0)
+    lam = lag.metrics()["Metrics/LagrangeMultiplier"]
+    assert lam > 0.001 and lag.metrics()["ESPO/Mode"] == LAGRANGIAN
+    (kind, adv), = step.calls
+    assert kind == "ascend"
+    torch.testing.assert_close(adv, (adv_r - lam * adv_c) / (1 + lam))
+    for _ in range(5):  # Adam's momentum first carries lam on upwards
+        lag.update(step, batch, LAGRANGIAN, fake_directions(), j_c=0.0)
+    assert lag.multiplier == 0.0  # projected back to lam >= 0
+    assert set(lag.stateful()) == {"lagrange", "opt.lagrange"}
+
+
+def test_registry_refuses_duplicates_and_lists_known_names_on_a_miss() -> None:
+    registry: Registry[object] = Registry("widget")
+    registry.register("a", int)
+    with pytest.raises(ValueError, match="widget 'a' is already registered"):
+        registry.register("a", float)
+    with pytest.raises(ValueError, match="unknown widget 'b'; known: a"):
+        registry.get("b")
+    with pytest.raises(ValueError, match="gradient_manipulation, switch, lagrangian"):
+        COST_RULES.get("cpo")
+    assert POLICY_STEPS.names() == ["trpo", "ppo"]
+    with pytest.raises(ValueError, match="already registered"):
+        POLICY_STEPS.register("trpo", PolicyStep)
+
+
+def test_every_algorithms_parts_are_registered() -> None:
+    for spec in ALGORITHMS.values():
+        assert COST_RULES.get(spec.cost_rule) and POLICY_STEPS.get(spec.policy_step)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 import pickle
 import subprocess
@@ -12,10 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from espo_ros.algo.checkpoint import CheckpointError, load_checkpoint
+from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint, load_checkpoint
+from espo_ros.algo.state import policy_payload, resume_trainer, save_trainer
 from espo_ros.algo.trainer import Trainer
-from espo_ros.config import ALGORITHMS, build_config
+from espo_ros.config import ALGORITHMS, AlgoSpec, build_config
 from espo_ros.envs.vector_env import SafeVectorEnv
+from espo_ros.run.folder import RunFolder, short_epoch_warning
+from espo_ros.run.session import run_training
 
 SMALL = {"steps_per_epoch": 800, "num_envs": 4, "epochs": 3, "critic_iters": 2}
 
@@ -115,8 +120,6 @@ def test_presets_hold_the_paper_values() -> None:
 
 
 def test_checkpoint_roundtrip_and_resume(tmp_path: Path) -> None:
-    from espo_ros.run.session import resume_trainer, save_trainer
-
     trainer, _ = short_run(epochs=2)
     path = save_trainer(trainer, tmp_path / "ckpt.safetensors")
     cfg = trainer.cfg
@@ -146,6 +149,7 @@ def test_pickled_checkpoint_is_refused(tmp_path: Path) -> None:
     assert not (tmp_path / "pwned").exists()
 
 
+@pytest.mark.slow  # two `espo train` processes
 def test_cli_train_inprocess_writes_progress_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--no-record",
@@ -176,11 +180,6 @@ def test_cli_rejects_bad_setting_before_work(tmp_path: Path) -> None:
 def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Path) -> None:
     """OmniSafe's Plotter.get_datasets: config.json's exp_name, algo and
     algo_cfgs.steps_per_epoch, and progress.csv's Train/Epoch, Metrics/EpRet, Metrics/EpCost."""
-    import csv
-    import json
-
-    from espo_ros.run.folder import RunFolder
-
     trainer, rows = short_run(epochs=2)
     folder = RunFolder(tmp_path, trainer.cfg)
     for row in rows:
@@ -197,8 +196,6 @@ def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Pat
 
 
 def test_warns_when_updates_are_shorter_than_an_episode() -> None:
-    from espo_ros.run.folder import short_epoch_warning
-
     reacher = build_config("SafetyReacher-v4", overrides={"steps_per_epoch": 2000,
                                                            "num_envs": 8})
     text = short_epoch_warning(reacher, 1000)
@@ -209,3 +206,120 @@ def test_warns_when_updates_are_shorter_than_an_episode() -> None:
     hopper = build_config("SafetyHopperVelocity-v1", overrides={"steps_per_epoch": 2000,
                                                                  "num_envs": 8})
     assert short_epoch_warning(hopper, 1000) is None  # its episodes end early
+
+
+CORE = ["Train/Epoch", "TotalEnvSteps", "Metrics/EpRet", "Metrics/EpCost", "Metrics/EpLen"]
+
+
+@pytest.mark.parametrize("algo", ["espo", "ppo_lag"])
+def test_rows_are_core_then_parts_then_time_with_stable_types(algo: str) -> None:
+    _, rows = short_run(algo=algo, epochs=2)
+    keys = list(rows[0])
+    assert keys[:len(CORE)] == CORE
+    assert [k for k in keys if k.startswith("Time/")] == keys[-4:]
+    assert all(list(row) == keys for row in rows)
+    for key, kind in [("Train/Epoch", int), ("TotalEnvSteps", int), ("ESPO/SamplesUsed", int),
+                      ("Train/ClippedActions", int), ("ESPO/Conflict", bool),
+                      ("ESPO/ToppedUp", bool), ("ESPO/SoftRegion", bool),
+                      ("Train/LineSearchAccepted", bool), ("ESPO/Mode", str),
+                      ("Train/KL", float), ("Metrics/LagrangeMultiplier", float)]:
+        assert type(rows[0][key]) is kind, key
+
+
+def test_every_algorithm_reports_the_same_columns() -> None:
+    columns = set()
+    for algo in ALGORITHMS:
+        cfg = build_config(overrides={**SMALL, "algo": algo, "epochs": 1,
+                                      "steps_per_epoch": 40, "critic_iters": 1,
+                                      "ppo_iters": 1})
+        trainer = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+        columns.add(tuple(trainer.train_epoch()))
+    assert len(columns) == 1
+
+
+def test_a_run_leaves_torchs_global_rng_alone_and_runs_interleave() -> None:
+    torch.manual_seed(1234)
+    before = torch.get_rng_state()
+    alone = deterministic_part(short_run(epochs=2)[1])
+    assert torch.equal(torch.get_rng_state(), before)
+    cfg = build_config(overrides={**SMALL, "epochs": 2})
+    a = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    b = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    for _ in range(2):
+        a.train_epoch()
+        torch.rand(7)  # someone else drawing from the global generator between updates
+        b.train_epoch()
+    assert deterministic_part(a.history) == alone == deterministic_part(b.history)
+
+
+def test_resume_continues_exactly_where_the_saved_run_was(tmp_path: Path) -> None:
+    for algo in ("espo", "ppo_lag"):
+        trainer, _ = short_run(algo=algo, epochs=2)
+        path = save_trainer(trainer, tmp_path / f"{algo}.safetensors")
+        fresh = Trainer(trainer.cfg, SafeVectorEnv(trainer.cfg.task, trainer.cfg.num_envs))
+        resume_trainer(fresh, path)
+        # The saved trainer takes the same fresh reset a resumed one does.
+        trainer.reset_envs(trainer.cfg.seed + 7919 * trainer.epoch)
+        trainer.train(epochs=1)
+        fresh.train(epochs=1)
+        assert deterministic_part(fresh.history) == deterministic_part(trainer.history[-1:])
+
+
+def test_policy_payload_holds_policy_normaliser_and_counters() -> None:
+    trainer, _ = short_run(epochs=1)
+    tensors, meta = decode_checkpoint(policy_payload(trainer))
+    assert {k.split(".")[0] for k in tensors} == {"policy", "normalizer"}
+    assert (meta["epoch"], meta["total_steps"]) == (1, trainer.total_steps)
+    assert meta["config"] == trainer.cfg.to_dict()
+
+
+def test_callback_returning_false_stops_train_after_that_update() -> None:
+    cfg = build_config(overrides={**SMALL, "epochs": 5})
+    seen = []
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs),
+                      on_update=[lambda row: row["Train/Epoch"] != 1, seen.append])
+    rows = trainer.train()
+    assert [r["Train/Epoch"] for r in rows] == [0, 1] and len(seen) == 2  # all callbacks ran
+    assert trainer.stop_requested
+    trainer.train(epochs=1)  # a later call goes on
+    assert trainer.epoch == 3
+
+
+def test_callback_returning_false_ends_run_training_with_a_checkpoint(tmp_path: Path) -> None:
+    cfg = build_config(overrides={**SMALL, "epochs": 5, "checkpoint_every": 10})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    folder = RunFolder(tmp_path, cfg)
+    run_training(trainer, folder, None, [lambda row: row["Train/Epoch"] < 1])
+    assert trainer.epoch == 2
+    _, meta = load_checkpoint(folder.checkpoint_path())
+    assert meta["epoch"] == 2
+    assert len((tmp_path / "progress.csv").read_text().splitlines()) == 3
+
+
+def test_run_folder_writes_the_rows_keys_and_refuses_other_keys(tmp_path: Path) -> None:
+    cfg = build_config(overrides=SMALL)
+    folder = RunFolder(tmp_path, cfg)
+    folder.write_row({"Train/Epoch": 0, "a": 1.5, "b": True})
+    with pytest.raises(ValueError, match=r"new columns \['c'\]"):
+        folder.write_row({"Train/Epoch": 1, "a": 1.5, "b": True, "c": 2})
+    folder.close()
+    assert (tmp_path / "progress.csv").read_text().splitlines() == ["Train/Epoch,a,b",
+                                                                     "0,1.5,True"]
+    again = RunFolder(tmp_path, cfg, resume=True)
+    again.write_row({"Train/Epoch": 1, "a": 2.5, "b": False})
+    again.close()
+    assert len((tmp_path / "progress.csv").read_text().splitlines()) == 3
+    other = RunFolder(tmp_path, cfg, resume=True)
+    with pytest.raises(ValueError, match=r"header differs.*no longer have \['b'\]"):
+        other.write_row({"Train/Epoch": 2, "a": 2.5})
+    other.close()
+
+
+def test_a_cost_rule_the_policy_step_cannot_serve_is_refused(monkeypatch) -> None:
+    monkeypatch.setitem(ALGORITHMS, "ppo_pcrpo", AlgoSpec("gradient_manipulation", "ppo", False))
+    cfg = build_config(overrides={**SMALL, "algo": "ppo_pcrpo"})
+    with pytest.raises(ValueError, match="'gradient_manipulation' steps along directions.*trpo"):
+        Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    monkeypatch.setitem(ALGORITHMS, "sac", AlgoSpec("lagrangian", "sac", False))
+    with pytest.raises(ValueError, match="unknown policy step 'sac'; known: trpo, ppo"):
+        Trainer(build_config(overrides={**SMALL, "algo": "sac"}), SafeVectorEnv(cfg.task, 4))

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from espo_ros.algo.buffer import compute_gae
+from espo_ros.algo.buffer import Batch, compute_gae
 from espo_ros.algo.networks import GaussianPolicy
+from espo_ros.algo.policy_steps import PPOStep, TRPOStep, surrogate
 from espo_ros.algo.trpo import (
     conjugate_gradient,
     fisher_vector_product,
@@ -16,6 +17,7 @@ from espo_ros.algo.trpo import (
     mean_kl,
     natural_step,
 )
+from espo_ros.config import TrainConfig, build_config
 
 
 def test_gae_against_hand_computed_values() -> None:
@@ -96,3 +98,52 @@ def test_rejected_line_search_restores_parameters() -> None:
     assert not result.accepted
     for p, q in zip(policy.parameters(), before):
         torch.testing.assert_close(p.detach(), q)
+
+
+STEP_KEYS = ["Train/KL", "Train/StepFraction", "Train/LineSearchAccepted", "Loss/Loss_pi"]
+
+
+def tiny_batch(policy: GaussianPolicy, seed: int = 0) -> Batch:
+    gen = torch.Generator().manual_seed(seed)
+    obs = torch.randn(256, 6, generator=gen)
+    with torch.no_grad():
+        act, logp = policy.sample(obs, gen)
+    adv_r, adv_c = torch.randn(256, generator=gen), torch.randn(256, generator=gen)
+    return Batch(obs, act, logp, adv_r, adv_c, adv_r, adv_c, 0.0)
+
+
+def policy_and_config(**overrides) -> tuple[GaussianPolicy, TrainConfig]:
+    torch.manual_seed(0)
+    return GaussianPolicy(6, 2, (16,), "tanh", -0.5), build_config(overrides=overrides)
+
+
+def test_trpo_part_follows_a_direction_within_the_trust_region() -> None:
+    policy, cfg = policy_and_config()
+    step = TRPOStep(cfg, policy, torch.Generator())
+    batch = tiny_batch(policy)
+    dirs = step.directions(batch)
+    assert dirs.fvp is not None and dirs.conflict == bool(dirs.g_r @ dirs.g_c < 0)
+    step.follow(batch, dirs.g_r, {"reward": dirs.reward})
+    got = step.metrics()
+    assert list(got) == STEP_KEYS
+    assert got["Train/LineSearchAccepted"] is True and 0 < got["Train/KL"] <= cfg.target_kl
+    with torch.no_grad():
+        assert got["Loss/Loss_pi"] == pytest.approx(-float(dirs.reward.value()))
+    step.ascend(batch, batch.adv_r - batch.adv_c, step.directions(batch))
+    assert list(step.metrics()) == STEP_KEYS
+
+
+def test_ppo_part_ascends_one_advantage_and_cannot_follow_directions() -> None:
+    policy, cfg = policy_and_config(ppo_iters=3)
+    step = PPOStep(cfg, policy, torch.Generator().manual_seed(1))
+    batch = tiny_batch(policy)
+    dirs = step.directions(batch)
+    assert dirs.fvp is None  # plain policy gradients
+    with torch.no_grad():
+        before = float(surrogate(policy, batch, batch.adv_r)())
+    step.ascend(batch, batch.adv_r, dirs)
+    with torch.no_grad():
+        assert float(surrogate(policy, batch, batch.adv_r)()) > before
+    got = step.metrics()
+    assert list(got) == STEP_KEYS and got["Train/StepFraction"] == 1.0
+    assert not PPOStep.follows_directions and set(step.stateful()) == {"opt.ppo"}

@@ -1,8 +1,12 @@
-"""On-policy rollout storage whose length can grow (ESPO's top-up) and GAE for two critics."""
+"""On-policy rollout storage whose length can grow (ESPO's top-up), GAE for two critics and
+the episodes' returns and costs."""
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -117,3 +121,47 @@ class RolloutBuffer:
 
 def standardize(x: np.ndarray) -> np.ndarray:
     return (x - x.mean()) / (x.std() + 1e-8)
+
+
+@dataclass
+class EpisodeTracker:
+    """Undiscounted return, cost and length of every env's running episode."""
+
+    num_envs: int
+    window: int = 100
+
+    def __post_init__(self) -> None:
+        self.ret = np.zeros(self.num_envs)
+        self.cost = np.zeros(self.num_envs)
+        self.len = np.zeros(self.num_envs, dtype=np.int64)
+        self.finished: list[tuple[float, float, int]] = []
+        self.recent: deque[tuple[float, float, int]] = deque(maxlen=self.window)
+
+    def drop_running(self) -> None:
+        """Forgets the running episodes (an env reset cut them; they never finish)."""
+        self.ret[:] = self.cost[:] = 0.0
+        self.len[:] = 0
+
+    def new_epoch(self) -> None:
+        """Forgets which episodes finished in the last epoch (the window keeps them)."""
+        self.finished = []
+
+    def add(self, rewards: np.ndarray, costs: np.ndarray, done: np.ndarray) -> None:
+        self.ret += rewards
+        self.cost += costs
+        self.len += 1
+        for i in np.flatnonzero(done):
+            episode = (float(self.ret[i]), float(self.cost[i]), int(self.len[i]))
+            self.finished.append(episode)
+            self.recent.append(episode)
+            self.ret[i] = self.cost[i] = 0.0
+            self.len[i] = 0
+
+    def epoch_means(self) -> tuple[float, float, float, bool]:
+        """(EpRet, EpCost, EpLen, from_this_epoch): this epoch's episodes, else the window."""
+        source = self.finished or list(self.recent)
+        if not source:
+            return math.nan, math.nan, math.nan, False
+        arr = np.asarray(source, dtype=np.float64)
+        return float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean()), \
+            bool(self.finished)

@@ -1,6 +1,6 @@
 """ESPO's two manipulations: of the gradient (PCRPO) and of the sample count.
 
-Paper symbols, defined once here:
+Paper symbols, defined once here (the rest of espo_ros.algo points to this list):
   b       cost limit; J_c the current episode-cost estimate.
   h+, h-  soft region [b + h-, b + h+] (h- <= 0 <= h+) in which both objectives are used.
   g_r     step direction that improves reward; g_c one that reduces cost (ascent on -J_c).
@@ -12,11 +12,18 @@ Paper symbols, defined once here:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
-REWARD, COST, SOFT, LAGRANGIAN = "reward", "cost", "soft", "lagrangian"
+from espo_ros.algo.metrics import Metrics
+from espo_ros.config import TrainConfig
+from espo_ros.contract import COST, LAGRANGIAN, REWARD, SOFT
+
+__all__ = ["COST", "LAGRANGIAN", "REWARD", "SOFT", "SampleManipulation", "combine_directions",
+           "cosine", "crpo_mode", "is_conflict", "soft_region_mode"]
+
+TOP_UP, NEXT_EPOCH = "top_up", "next_epoch"
 
 
 def soft_region_mode(j_c: float, cost_limit: float, h_plus: float, h_minus: float) -> str:
@@ -59,11 +66,14 @@ def combine_directions(g_r: torch.Tensor, g_c: torch.Tensor, x_r: float,
 
 @dataclass
 class SampleManipulation:
-    """Sample count of each update from the mode and the conflict signal.
+    """Sample count of each update from the soft region and the conflict signal.
 
     Soft region with a conflict -> X (1 + zeta+); every other case -> X (1 + zeta-),
     rounded up to a whole number of vector steps. With ``decay`` h+, h-, zeta+, zeta-
     shrink by a factor (1 - 1/T) per epoch. ``enabled=False`` fixes zeta+ = zeta- = 0.
+    ``timing`` top_up buys the samples for the update that saw the conflict, next_epoch
+    sizes the following one. The soft region is the same for every algorithm (see
+    docs/algorithm.md), so ESPO's cost rule reads its edges from here too.
     """
 
     base_samples: int
@@ -75,6 +85,24 @@ class SampleManipulation:
     total_epochs: int
     decay: bool = False
     enabled: bool = True
+    cost_limit: float = 0.0
+    safety_start_epoch: int = 0
+    timing: str = TOP_UP
+    next_samples: int = field(init=False)
+    _last: Metrics = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.next_samples = self.base_count(0)
+        self._last = {}
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, num_envs: int) -> SampleManipulation:
+        zeta_plus, zeta_minus = cfg.effective_zeta
+        return cls(base_samples=cfg.steps_per_epoch, num_envs=num_envs, zeta_plus=zeta_plus,
+                   zeta_minus=zeta_minus, h_plus=cfg.h_plus, h_minus=cfg.h_minus,
+                   total_epochs=cfg.epochs, decay=cfg.sample_decay,
+                   enabled=cfg.algorithm.sample_manipulation, cost_limit=cfg.cost_limit,
+                   safety_start_epoch=cfg.safety_start_epoch, timing=cfg.sample_timing)
 
     def factor(self, epoch: int) -> float:
         return (1.0 - 1.0 / self.total_epochs) ** epoch if self.decay else 1.0
@@ -90,6 +118,13 @@ class SampleManipulation:
         f = self.factor(epoch)
         return self.h_plus * f, self.h_minus * f
 
+    def region_mode(self, j_c: float, epoch: int) -> str:
+        """ESPO's mode from the soft region; every epoch before safety_start is a reward step."""
+        if epoch < self.safety_start_epoch:
+            return REWARD
+        h_plus, h_minus = self.soft_region(epoch)
+        return soft_region_mode(j_c, self.cost_limit, h_plus, h_minus)
+
     def round_to_steps(self, samples: float) -> int:
         steps = max(1, math.ceil(samples / self.num_envs - 1e-9))
         return steps * self.num_envs
@@ -103,3 +138,31 @@ class SampleManipulation:
         if mode == SOFT and conflict:
             return self.round_to_steps(self.base_samples * (1.0 + zeta_plus))
         return self.round_to_steps(self.base_samples * (1.0 + zeta_minus))
+
+    # ------------------------------------------------------------ one update
+    def first_count(self, epoch: int) -> int:
+        """What update ``epoch`` collects before it sees its directions."""
+        return self.next_samples if self.timing == NEXT_EPOCH else self.base_count(epoch)
+
+    def top_up(self, epoch: int, j_c: float, mode: str, conflict: bool, have: int) -> int:
+        """How many more samples this update takes now (0 under next_epoch timing).
+
+        Decided once, on the first batch: the mode and the region stay as they were after
+        a top-up, only the directions are recomputed (docs/algorithm.md).
+        """
+        soft = self.region_mode(j_c, epoch) == SOFT
+        wanted = self.count(epoch, SOFT if soft else mode, conflict)
+        extra = max(0, wanted - have) if self.timing == TOP_UP else 0
+        self.next_samples = wanted if self.timing == NEXT_EPOCH else self.base_count(epoch + 1)
+        h_plus, h_minus = self.soft_region(epoch)
+        zeta_plus, zeta_minus = self.zetas(epoch)
+        self._last = {"ESPO/SamplesUsed": have + extra, "ESPO/NextSamples": self.next_samples,
+                      "ESPO/SoftRegion": soft, "ESPO/ToppedUp": extra > 0,
+                      "ESPO/SampleTiming": self.timing, "ESPO/h_plus": h_plus,
+                      "ESPO/h_minus": h_minus, "ESPO/zeta_plus": zeta_plus,
+                      "ESPO/zeta_minus": zeta_minus}
+        return extra
+
+    def metrics(self) -> Metrics:
+        """This update's sample counts, region and the settings in force."""
+        return dict(self._last)

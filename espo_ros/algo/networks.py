@@ -6,6 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from espo_ros.config import TrainConfig
+
 
 def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
@@ -31,6 +33,14 @@ class GaussianPolicy(nn.Module):
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.distribution(obs).log_prob(act).sum(-1)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action, its log-probability) drawn with ``generator``, not the global one."""
+        dist = self.distribution(obs)
+        # What Normal.sample() computes, with the run's generator.
+        act = torch.normal(dist.loc, dist.scale, generator=generator)
+        return act, dist.log_prob(act).sum(-1)
 
 
 class Critic(nn.Module):
@@ -78,3 +88,23 @@ class RunningNormalizer:
         self.mean = np.asarray(state["mean"], dtype=np.float64).copy()
         self.var = np.asarray(state["var"], dtype=np.float64).copy()
         self.count = float(np.asarray(state["count"]).reshape(-1)[0])
+
+
+def seeded_networks(cfg: TrainConfig, obs_dim: int, act_dim: int
+                    ) -> tuple[GaussianPolicy, Critic, Critic, torch.Generator]:
+    """The policy and both critics initialised from ``cfg.seed``, and the run's generator.
+
+    The modules draw their initial weights from torch's global generator, so they are built
+    under ``fork_rng`` (the caller's global state is left as it was) and the returned
+    generator continues the same seeded stream: action sampling draws exactly the numbers
+    it drew when it used the global generator right after ``torch.manual_seed``.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation,
+                                cfg.log_std_init)
+        critic_r = Critic(obs_dim, cfg.hidden_sizes, cfg.activation)
+        critic_c = Critic(obs_dim, cfg.hidden_sizes, cfg.activation)
+        generator = torch.Generator()
+        generator.set_state(torch.get_rng_state())
+    return policy, critic_r, critic_c, generator

@@ -11,9 +11,10 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-from espo_ros.algo.trainer import METRIC_KEYS, Metrics
+from espo_ros.algo.metrics import Metrics
 from espo_ros.config import TrainConfig
 from espo_ros.envs.tasks import FIXED_LENGTH_TASKS
+from espo_ros.record.metadata import omnisafe_config
 
 
 def default_run_name(cfg: TrainConfig) -> str:
@@ -34,17 +35,24 @@ def format_progress(row: Metrics, cfg: TrainConfig) -> str:
             f"{num(row['Time/Epoch'], '.2f')}s")
 
 
-def omnisafe_config(settings: dict) -> dict:
-    """config.json as OmniSafe's plotter reads it (exp_name, algo, algo_cfgs.steps_per_epoch)
-    next to every espo setting. Its plotter puts epoch * steps_per_epoch on the x axis, which
-    ignores ESPO's varying sample counts: plot against TotalEnvSteps for those."""
-    return {**settings, "exp_name": f"{settings.get('algo')}-{settings.get('task')}",
-            "env_id": settings.get("task"),
-            "algo_cfgs": {"steps_per_epoch": settings.get("steps_per_epoch")}}
+def column_difference(header: list[str], keys: list[str]) -> str:
+    """What a row's keys add to a header and what they no longer have (or: the order)."""
+    extra = [k for k in keys if k not in header]
+    missing = [k for k in header if k not in keys]
+    if not extra and not missing:
+        return "the same columns in another order"
+    return "; ".join(part for part in (f"new columns {extra}" if extra else "",
+                                       f"rows no longer have {missing}" if missing else "")
+                     if part)
 
 
 class RunFolder:
-    """Writes a run's progress.csv row by row (flushed), its config and its checkpoints."""
+    """Writes a run's progress.csv row by row (flushed), its config and its checkpoints.
+
+    The header is the first row's keys (the trainer's metrics, in the order its parts report
+    them); every later row must have the same keys. A resumed run appends to an existing
+    progress.csv only when that file's header equals its rows' keys.
+    """
 
     def __init__(self, path: str | Path, cfg: TrainConfig, resume: bool = False):
         self.path = Path(path)
@@ -52,16 +60,33 @@ class RunFolder:
         self.cfg = cfg
         (self.path / "config.json").write_text(json.dumps(omnisafe_config(cfg.to_dict()),
                                                           indent=2, default=str))
-        csv_path = self.path / "progress.csv"
-        append = resume and csv_path.exists()
-        self._file = csv_path.open("a" if append else "w", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=list(METRIC_KEYS),
-                                      extrasaction="ignore")
-        if not append:
-            self._writer.writeheader()
-            self._file.flush()
+        self.csv_path = self.path / "progress.csv"
+        self._header: list[str] | None = None
+        if resume and self.csv_path.exists():
+            with open(self.csv_path, newline="") as f:
+                self._header = next(csv.reader(f), None)
+            self._file = self.csv_path.open("a", newline="")
+        else:
+            self._file = self.csv_path.open("w", newline="")
+        self._writer: csv.DictWriter | None = None
 
     def write_row(self, row: Metrics) -> None:
+        keys = list(row)
+        if self._writer is None:
+            if self._header is not None and self._header != keys:
+                raise ValueError(
+                    f"cannot append to {self.csv_path}: its header differs from this run's "
+                    f"metrics ({column_difference(self._header, keys)}); resume into a new "
+                    "run folder (--out)")
+            self._writer = csv.DictWriter(self._file, fieldnames=keys)
+            if self._header is None:
+                self._writer.writeheader()
+            self._header = keys
+        elif keys != self._header:
+            raise ValueError(
+                f"update {row.get('Train/Epoch')} reports other metrics than the first row of "
+                f"{self.csv_path} ({column_difference(self._header, keys)}): progress.csv "
+                "has one header")
         self._writer.writerow(row)
         self._file.flush()
 

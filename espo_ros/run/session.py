@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from espo_ros.algo.checkpoint import load_checkpoint, save_checkpoint
-from espo_ros.algo.trainer import Trainer
+import torch
+
+from espo_ros.algo.checkpoint import load_checkpoint
+from espo_ros.algo.state import resume_trainer, save_trainer
+from espo_ros.algo.trainer import Callback, Trainer
 from espo_ros.config import TrainConfig, build_config
 from espo_ros.run.folder import (
     RunFolder,
@@ -13,26 +16,6 @@ from espo_ros.run.folder import (
     resolve_checkpoint,
     short_epoch_warning,
 )
-
-
-def checkpoint_meta(trainer: Trainer) -> dict:
-    return {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
-            "total_steps": trainer.total_steps, "next_samples": trainer.next_samples}
-
-
-def save_trainer(trainer: Trainer, path: Path) -> Path:
-    return save_checkpoint(path, trainer.state_tensors(), checkpoint_meta(trainer))
-
-
-def resume_trainer(trainer: Trainer, path: str | Path) -> None:
-    """Loads weights, optimisers and counters; the envs restart from a fresh seeded reset."""
-    tensors, meta = load_checkpoint(path)
-    trainer.load_state_tensors(tensors)
-    trainer.epoch = int(meta["epoch"])
-    trainer.total_steps = int(meta["total_steps"])
-    trainer.next_samples = int(meta["next_samples"])
-    # A fresh reset seeded by the epoch, so resumed episodes differ from the first ones.
-    trainer.reset_envs(trainer.cfg.seed + 7919 * trainer.epoch)
 
 
 def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> TrainConfig:
@@ -46,9 +29,17 @@ def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> T
 
 
 def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
-                 extra_callbacks: list | None = None) -> None:
-    """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints."""
+                 extra_callbacks: list[Callback] | None = None) -> None:
+    """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints.
+
+    Ends after ``cfg.epochs`` updates, or after the update whose callback returned False;
+    either way the last update's checkpoint is written.
+    """
     cfg = trainer.cfg
+    # Process-wide, so it is set here by the run and not by the Trainer: 1 thread keeps
+    # both modes bit-identical (float sums do not depend on a thread split) and leaves
+    # cores to the sims.
+    torch.set_num_threads(cfg.torch_threads)
     warning = short_epoch_warning(cfg, getattr(trainer.env, "max_episode_steps", 1000))
     if warning:
         print(warning, flush=True)
@@ -60,9 +51,10 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
     try:
         while trainer.epoch < cfg.epochs:
             trainer.train_epoch()
-            if trainer.epoch % cfg.checkpoint_every == 0 or trainer.epoch == cfg.epochs:
+            if (trainer.stop_requested or trainer.epoch % cfg.checkpoint_every == 0
+                    or trainer.epoch == cfg.epochs):
                 save_trainer(trainer, folder.checkpoint_path())
+            if trainer.stop_requested:
+                break
     finally:
         folder.close()
-
-

@@ -1,0 +1,45 @@
+"""Names of the trainer's parts -> their classes (the names config.ALGORITHMS uses)."""
+
+from __future__ import annotations
+
+from typing import Generic, TypeVar
+
+from espo_ros.algo.cost_rules import CostRule, GradientManipulation, Lagrangian, Switch
+from espo_ros.algo.policy_steps import PolicyStep, PPOStep, TRPOStep
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    """A name -> class mapping of one kind of part; refuses duplicates, lists names on a miss."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._classes: dict[str, type[T]] = {}
+
+    def register(self, name: str, cls: type[T]) -> type[T]:
+        if name in self._classes:
+            raise ValueError(f"{self.kind} {name!r} is already registered "
+                             f"(as {self._classes[name].__name__})")
+        self._classes[name] = cls
+        return cls
+
+    def get(self, name: str) -> type[T]:
+        try:
+            return self._classes[name]
+        except KeyError:
+            raise ValueError(f"unknown {self.kind} {name!r}; known: "
+                             f"{', '.join(self._classes)}") from None
+
+    def names(self) -> list[str]:
+        return list(self._classes)
+
+
+POLICY_STEPS: Registry[PolicyStep] = Registry("policy step")
+POLICY_STEPS.register("trpo", TRPOStep)
+POLICY_STEPS.register("ppo", PPOStep)
+
+COST_RULES: Registry[CostRule] = Registry("cost rule")
+COST_RULES.register("gradient_manipulation", GradientManipulation)
+COST_RULES.register("switch", Switch)
+COST_RULES.register("lagrangian", Lagrangian)
