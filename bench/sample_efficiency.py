@@ -8,8 +8,8 @@ Trains every (task, algo, seed) with ``espo train --inprocess ... --out OUT/runs
 run is recorded to ``OUT/runs/NAME.mcap`` like every run, at most ``--jobs`` processes at once.
 A run whose .mcap is already complete is skipped (an interrupted benchmark resumes; an
 unfinished .mcap is removed and its run restarted). The report is built only from the MCAP
-records (``espo_ros.record.report.load_run``): ``OUT/README.md``, ``OUT/results.json`` and one PNG per
-task (``OUT/<task>.png``).
+records (``espo_ros.record.report_data.load_run``): ``OUT/README.md``, ``OUT/results.json``
+and one PNG per task (``OUT/<task>.png``).
 
 Scaling. The paper runs 500 epochs of X = 16000 (Safety-MuJoCo) or 20000 (velocity) samples.
 Here X and the number of epochs are smaller (defaults 2000 and 60), zeta+, zeta-, h+, h- and b
@@ -41,13 +41,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from espo_ros.config import build_config  # noqa: E402
 from espo_ros.record.reader import inspect as inspect_mcap  # noqa: E402
-from espo_ros.record.report import RunData, load_run, summary  # noqa: E402
+from espo_ros.record.report_data import RunData, load_run, summary  # noqa: E402
 
 DEFAULT_OUT = REPO / "bench" / "results" / "sample_efficiency"
 TASKS = ("SafetyReacher-v4", "SafetyHopperVelocity-v1")
@@ -152,44 +153,49 @@ def run_one(cmd: list[str], run_dir: Path, mcap: Path, log: Path) -> tuple[int, 
     return rc, time.perf_counter() - t0
 
 
-def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = []
-    for task in args.tasks:
-        for algo in args.algos:
-            for seed in args.seeds:
-                n_envs = args.num_envs[task]
-                name = run_name(task, algo, seed, n_envs)
-                run_dir, mcap = runs_dir / name, runs_dir / f"{name}.mcap"
-                state = mcap_state(mcap)
-                if state == "complete":
-                    meta = inspect_mcap(mcap).metadata.get("espo_run", {})
-                    if (meta.get("epochs") != str(args.epochs)
-                            or meta.get("steps_per_epoch") != str(args.steps_per_epoch)
-                            or meta.get("num_envs") != str(n_envs)):
-                        raise SystemExit(
-                            f"{mcap} exists with epochs={meta.get('epochs')} steps_per_epoch="
-                            f"{meta.get('steps_per_epoch')} num_envs={meta.get('num_envs')}, "
-                            f"not {args.epochs}/{args.steps_per_epoch}/{n_envs}: use another "
-                            "--out or remove it")
-                    say(f"skip {name}: {mcap.name} exists")
-                    continue
-                if state == "partial":
-                    say(f"restart {name}: {mcap.name} is unfinished (interrupted run)")
-                    mcap.unlink()
-                if run_dir.exists():
-                    shutil.rmtree(run_dir)
-                cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir,
-                                    n_envs)
-                jobs.append((name, cmd, run_dir, mcap, runs_dir / f"{name}.log"))
-    # Longest first (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
-    jobs.sort(key=lambda j: (0 if "-ppo_lag-" in j[0] else 1))
-    if not jobs:
-        return
-    say(f"{len(jobs)} run(s) to do, {args.jobs} at a time")
+Job = tuple[str, list[str], Path, Path, Path]  # name, command, run folder, .mcap, log
+
+
+def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int) -> None:
+    """A complete record is reused only when it was trained with this budget and env count."""
+    meta = inspect_mcap(mcap).metadata.get("espo_run", {})
+    if (meta.get("epochs") != str(args.epochs)
+            or meta.get("steps_per_epoch") != str(args.steps_per_epoch)
+            or meta.get("num_envs") != str(n_envs)):
+        raise SystemExit(
+            f"{mcap} exists with epochs={meta.get('epochs')} steps_per_epoch="
+            f"{meta.get('steps_per_epoch')} num_envs={meta.get('num_envs')}, "
+            f"not {args.epochs}/{args.steps_per_epoch}/{n_envs}: use another "
+            "--out or remove it")
+
+
+def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
+         seed: int) -> Job | None:
+    """The run to do for (task, algo, seed), or None when its record is complete already.
+    An unfinished record and a stale run folder are removed."""
+    n_envs = args.num_envs[task]
+    name = run_name(task, algo, seed, n_envs)
+    run_dir, mcap = runs_dir / name, runs_dir / f"{name}.mcap"
+    state = mcap_state(mcap)
+    if state == "complete":
+        _check_complete(mcap, args, n_envs)
+        say(f"skip {name}: {mcap.name} exists")
+        return None
+    if state == "partial":
+        say(f"restart {name}: {mcap.name} is unfinished (interrupted run)")
+        mcap.unlink()
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir, n_envs)
+    return name, cmd, run_dir, mcap, runs_dir / f"{name}.log"
+
+
+def _run_jobs(jobs: list[Job], n_parallel: int) -> list[str]:
+    """Runs the jobs, at most n_parallel at once; the names of those that failed."""
+    say(f"{len(jobs)} run(s) to do, {n_parallel} at a time")
     t0 = time.perf_counter()
     failures = []
-    with cf.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+    with cf.ThreadPoolExecutor(max_workers=n_parallel) as pool:
         futures = {}
         for name, cmd, run_dir, mcap, log in jobs:
             futures[pool.submit(run_one, cmd, run_dir, mcap, log)] = (name, mcap, log)
@@ -201,6 +207,18 @@ def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
                 failures.append(name)
             say(f"[{i}/{len(jobs)}] {name}: {'ok' if ok else f'FAILED rc={rc}, see {log}'} "
                 f"({wall:.0f}s; elapsed {time.perf_counter() - t0:.0f}s)")
+    return failures
+
+
+def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [job for task in args.tasks for algo in args.algos for seed in args.seeds
+            if (job := _job(args, runs_dir, task, algo, seed)) is not None]
+    # Longest first (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
+    jobs.sort(key=lambda j: (0 if "-ppo_lag-" in j[0] else 1))
+    if not jobs:
+        return
+    failures = _run_jobs(jobs, args.jobs)
     if failures:
         raise SystemExit(f"{len(failures)} run(s) failed: {', '.join(failures)}")
 
@@ -256,88 +274,110 @@ def ms(values: list[float]) -> tuple[float, float]:
     return float(arr.mean()), float(arr.std())
 
 
-def analyse(runs: list[RunData]) -> dict[str, Any]:
+def _group_runs(runs: list[RunData]) -> dict[str, dict[str, list[RunData]]]:
+    """task -> algo -> runs, each list in seed order."""
     by_task: dict[str, dict[str, list[RunData]]] = {}
     for run in runs:
         by_task.setdefault(run.task, {}).setdefault(run.algo, []).append(run)
-    out: dict[str, Any] = {}
-    for task, algos in by_task.items():
+    for algos in by_task.values():
         for members in algos.values():
             members.sort(key=lambda r: int(r.seed) if r.seed.isdigit() else 0)
-        limit = next(iter(algos.values()))[0].cost_limit
-        cfg = json.loads(next(iter(algos.values()))[0].meta.get("config", "{}"))
-        per_algo: dict[str, Any] = {}
+    return by_task
+
+
+def _algo_stats(algo: str, members: list[RunData]) -> dict[str, Any]:
+    """One algorithm's per-seed numbers on one task (lists in seed order)."""
+    sums = [summary(r) for r in members]
+    counts = {m: [s["mode_counts"].get(m, 0) for s in sums]
+              for m in ("reward", "soft", "cost", "lagrangian")}
+    soft_conflicts = [sum(1 for row in r.rows
+                          if row.get("ESPO/SoftRegion") and row.get("ESPO/Conflict"))
+                      for r in members]
+    stale_cost = [sum(1 for row in r.rows if row.get("ESPO/Mode") == "cost"
+                      and not row.get("Metrics/EpisodesFinished")) for r in members]
+    episodes = [float(np.nanmean(r.column("Metrics/EpisodesFinished"))) for r in members]
+    no_episode = [int(np.sum(r.column("Metrics/EpisodesFinished") == 0)) for r in members]
+    rcfg = json.loads(members[0].meta.get("config", "{}"))
+    return {
+        "seeds": [s["seed"] for s in sums],
+        "runs": [s["run"] for s in sums],
+        "epochs_done": [s["epochs_done"] for s in sums],
+        "total_env_steps": [s["total_env_steps"] for s in sums],
+        "samples_used": [s["samples_used"] for s in sums],
+        "final_ep_ret": [fresh_final(r, "Metrics/EpRet") for r in members],
+        "final_ep_cost": [fresh_final(r, "Metrics/EpCost") for r in members],
+        "cost_ok": [fresh_final(r, "Metrics/EpCost") <= r.cost_limit for r in members],
+        "trainer_final_ep_ret": [s["final_ep_ret"] for s in sums],
+        "trainer_final_ep_cost": [s["final_ep_cost"] for s in sums],
+        "trainer_cost_ok": [s["cost_ok"] for s in sums],
+        "mode_counts": counts,
+        "top_ups": [s["top_ups"] for s in sums],
+        "soft_and_conflict": soft_conflicts,
+        "cost_steps_on_stale_window": stale_cost,
+        "episodes_per_update": episodes,
+        "updates_without_finished_episode": no_episode,
+        "wall_time_s": [s["wall_time_s"] for s in sums],
+        "initial_ep_ret": [first_finite(r.column("Metrics/EpRet")) for r in members],
+        "safety_start_epoch": rcfg.get("safety_start_epoch"),
+        "zeta_effective": [rcfg.get("zeta_plus"), rcfg.get("zeta_minus")]
+        if algo.startswith("espo") else [0.0, 0.0],
+    }
+
+
+def _add_finals_at_budget(per_algo: dict[str, Any], algos: dict[str, list[RunData]],
+                          budget: float) -> None:
+    """Every run cut at ESPO's mean total samples: "final" over the updates up to there."""
+    for algo, members in algos.items():
+        at_ret, at_cost = [], []
+        for r in members:
+            keep = r.column("TotalEnvSteps") <= budget + 1e-9
+            at_ret.append(fresh_final(r, "Metrics/EpRet", keep))
+            at_cost.append(fresh_final(r, "Metrics/EpCost", keep))
+        per_algo[algo]["ep_ret_at_espo_budget"] = at_ret
+        per_algo[algo]["ep_cost_at_espo_budget"] = at_cost
+
+
+def _add_samples_to_target(per_algo: dict[str, Any], algos: dict[str, list[RunData]],
+                           limit: float, initial: float, best: float) -> dict[str, Any]:
+    """Each run's samples to every target of TARGET_FRACTIONS; returns the targets."""
+    targets = {}
+    for frac in TARGET_FRACTIONS:
+        target = initial + frac * (best - initial)
+        key = f"{frac:g}"
+        targets[key] = {"fraction": frac, "target_ep_ret": target}
         for algo, members in algos.items():
-            sums = [summary(r) for r in members]
-            counts = {m: [s["mode_counts"].get(m, 0) for s in sums]
-                      for m in ("reward", "soft", "cost", "lagrangian")}
-            soft_conflicts = [sum(1 for row in r.rows
-                                  if row.get("ESPO/SoftRegion") and row.get("ESPO/Conflict"))
-                              for r in members]
-            stale_cost = [sum(1 for row in r.rows if row.get("ESPO/Mode") == "cost"
-                              and not row.get("Metrics/EpisodesFinished")) for r in members]
-            episodes = [float(np.nanmean(r.column("Metrics/EpisodesFinished"))) for r in members]
-            no_episode = [int(np.sum(r.column("Metrics/EpisodesFinished") == 0))
-                          for r in members]
-            rcfg = json.loads(members[0].meta.get("config", "{}"))
-            per_algo[algo] = {
-                "seeds": [s["seed"] for s in sums],
-                "runs": [s["run"] for s in sums],
-                "epochs_done": [s["epochs_done"] for s in sums],
-                "total_env_steps": [s["total_env_steps"] for s in sums],
-                "samples_used": [s["samples_used"] for s in sums],
-                "final_ep_ret": [fresh_final(r, "Metrics/EpRet") for r in members],
-                "final_ep_cost": [fresh_final(r, "Metrics/EpCost") for r in members],
-                "cost_ok": [fresh_final(r, "Metrics/EpCost") <= r.cost_limit for r in members],
-                "trainer_final_ep_ret": [s["final_ep_ret"] for s in sums],
-                "trainer_final_ep_cost": [s["final_ep_cost"] for s in sums],
-                "trainer_cost_ok": [s["cost_ok"] for s in sums],
-                "mode_counts": counts,
-                "top_ups": [s["top_ups"] for s in sums],
-                "soft_and_conflict": soft_conflicts,
-                "cost_steps_on_stale_window": stale_cost,
-                "episodes_per_update": episodes,
-                "updates_without_finished_episode": no_episode,
-                "wall_time_s": [s["wall_time_s"] for s in sums],
-                "initial_ep_ret": [first_finite(r.column("Metrics/EpRet")) for r in members],
-                "safety_start_epoch": rcfg.get("safety_start_epoch"),
-                "zeta_effective": [rcfg.get("zeta_plus"), rcfg.get("zeta_minus")]
-                if algo.startswith("espo") else [0.0, 0.0],
-            }
-        # Every run cut at ESPO's mean total samples: "final" over the updates up to there.
-        budget = ms(per_algo["espo"]["total_env_steps"])[0] if "espo" in per_algo else math.nan
-        for algo, members in algos.items():
-            at_ret, at_cost = [], []
-            for r in members:
-                keep = r.column("TotalEnvSteps") <= budget + 1e-9
-                at_ret.append(fresh_final(r, "Metrics/EpRet", keep))
-                at_cost.append(fresh_final(r, "Metrics/EpCost", keep))
-            per_algo[algo]["ep_ret_at_espo_budget"] = at_ret
-            per_algo[algo]["ep_cost_at_espo_budget"] = at_cost
-        best_algo = max(per_algo, key=lambda a: ms(per_algo[a]["final_ep_ret"])[0])
-        best = ms(per_algo[best_algo]["final_ep_ret"])[0]
-        initial = ms([v for a in per_algo.values() for v in a["initial_ep_ret"]])[0]
-        targets = {}
-        for frac in TARGET_FRACTIONS:
-            target = initial + frac * (best - initial)
-            key = f"{frac:g}"
-            targets[key] = {"fraction": frac, "target_ep_ret": target}
-            for algo, members in algos.items():
-                hits = [samples_to_target(r, target, limit) for r in members]
-                per_algo[algo].setdefault("samples_to_target", {})[key] = hits
-        n_updates = sum(len(r.rows) for m in algos.values() for r in m)
-        n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
-        envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
-        out[task] = {"cost_limit": limit, "config": cfg, "algos": per_algo,
-                     "num_envs": envs[0] if len(envs) == 1 else envs,
-                     "updates_total": n_updates, "updates_without_finished_episode": n_stale,
-                     "stale_share": n_stale / n_updates if n_updates else math.nan,
-                     "headline_values": "trainer" if n_updates
-                     and n_stale / n_updates <= STALE_SHARE_MAX else "fresh",
-                     "espo_budget": budget,
-                     "best_final_algo": best_algo, "best_final_ep_ret": best,
-                     "initial_ep_ret": initial, "targets": targets}
-    return out
+            hits = [samples_to_target(r, target, limit) for r in members]
+            per_algo[algo].setdefault("samples_to_target", {})[key] = hits
+    return targets
+
+
+def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
+    """One task's results: per-algorithm numbers plus the task-wide ones."""
+    limit = next(iter(algos.values()))[0].cost_limit
+    cfg = json.loads(next(iter(algos.values()))[0].meta.get("config", "{}"))
+    per_algo = {algo: _algo_stats(algo, members) for algo, members in algos.items()}
+    budget = ms(per_algo["espo"]["total_env_steps"])[0] if "espo" in per_algo else math.nan
+    _add_finals_at_budget(per_algo, algos, budget)
+    best_algo = max(per_algo, key=lambda a: ms(per_algo[a]["final_ep_ret"])[0])
+    best = ms(per_algo[best_algo]["final_ep_ret"])[0]
+    initial = ms([v for a in per_algo.values() for v in a["initial_ep_ret"]])[0]
+    targets = _add_samples_to_target(per_algo, algos, limit, initial, best)
+    n_updates = sum(len(r.rows) for m in algos.values() for r in m)
+    n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
+    envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
+    return {"cost_limit": limit, "config": cfg, "algos": per_algo,
+            "num_envs": envs[0] if len(envs) == 1 else envs,
+            "updates_total": n_updates, "updates_without_finished_episode": n_stale,
+            "stale_share": n_stale / n_updates if n_updates else math.nan,
+            "headline_values": "trainer" if n_updates
+            and n_stale / n_updates <= STALE_SHARE_MAX else "fresh",
+            "espo_budget": budget,
+            "best_final_algo": best_algo, "best_final_ep_ret": best,
+            "initial_ep_ret": initial, "targets": targets}
+
+
+def analyse(runs: list[RunData]) -> dict[str, Any]:
+    return {task: _task_result(algos) for task, algos in _group_runs(runs).items()}
 
 
 # --------------------------------------------------------------------------- plots
@@ -360,8 +400,6 @@ def _band(members: list[RunData], key: str) -> tuple[np.ndarray, np.ndarray, np.
 
 def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Path,
               subtitle: str) -> Path:
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(10, 10), layout="constrained")
     ax_ret, ax_cost, ax_samp = fig.subplots(3, 1)
     colors = {"espo": "tab:red", "pcrpo": "tab:blue", "crpo": "tab:green",
@@ -401,6 +439,29 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, format="png")
     return path
+
+
+def _plot_subtitle(task: str, runs: list[RunData], num_envs: Any) -> str:
+    paper = PAPER.get(task)
+    sub = (f"paper: ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
+           f"{paper['baseline_samples'] / 1e6:.0f}M samples (-{paper['saving_pct']:g}%) "
+           f"over 500 epochs" if paper else "")
+    e = int(runs[0].meta.get("epochs", 0))
+    x = int(runs[0].meta.get("steps_per_epoch", 0))
+    sub += (f"; here {e} epochs x X={x}, {num_envs} env(s), seeds "
+            f"{', '.join(sorted({r.seed for r in runs}))}")
+    return sub
+
+
+def plot_tasks(out: Path, runs: list[RunData], res: dict[str, Any]) -> None:
+    """One PNG per task of ``res``: OUT/<task>.png."""
+    for task in res:
+        algos: dict[str, list[RunData]] = {}
+        for r in runs:
+            if r.task == task:
+                algos.setdefault(r.algo, []).append(r)
+        plot_task(task, algos, res[task]["cost_limit"], out / f"{task}.png",
+                  _plot_subtitle(task, runs, res[task]["num_envs"]))
 
 
 # --------------------------------------------------------------------------- report
@@ -453,20 +514,20 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
-                 wall_total_s: float | None, load_note: str = "") -> dict[str, Any]:
-    res = analyse(runs)
-    now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    machine = machine_info()
+def bullets(items: list[str]) -> str:
+    return "\n".join(f"- {item}" for item in items) + "\n"
+
+
+# Each ``_..._section`` returns README.md lines; write_report joins them with "\n".
+def _intro_section(runs: list[RunData], res: dict[str, Any], command: str,
+                   run_command: str | None, wall_total_s: float | None, now: str,
+                   machine: dict[str, Any]) -> list[str]:
     first = runs[0]
-    epochs = int(first.meta.get("epochs", "0") or 0)
-    steps = int(first.meta.get("steps_per_epoch", "0") or 0)
     versions = json.loads(first.meta.get("versions", "{}") or "{}")
-    md: list[str] = []
-    md.append("# Sample efficiency: ESPO vs PCRPO, CRPO, TRPO-Lagrangian, PPO-Lagrangian\n")
-    md.append("Generated by `bench/sample_efficiency.py` from the runs' MCAP records "
-              "(`espo_ros.record.report.load_run`); nothing here is read from progress.csv.\n")
-    md.append(f"- Report command: `{command}`")
+    md = ["# Sample efficiency: ESPO vs PCRPO, CRPO, TRPO-Lagrangian, PPO-Lagrangian\n",
+          "Generated by `bench/sample_efficiency.py` from the runs' MCAP records "
+          "(`espo_ros.record.report.load_run`); nothing here is read from progress.csv.\n",
+          f"- Report command: `{command}`"]
     if run_command:
         md.append(f"- Benchmark command that trained the runs: `{run_command}`")
     md.append(f"- One run: `{first.meta.get('command_line', '')}` "
@@ -483,79 +544,113 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     md.append(f"- {len(runs)} runs, in-process (`--inprocess`), {env_note} (see Scaling), at "
               "most 2 training processes at once on this machine, which was shared with other "
               "work; wall-clock numbers are therefore noisy.\n")
+    return md
 
-    # ---- headline
-    md.append("## Headline\n")
-    rows = []
-    for task, t in res.items():
-        A = t["algos"]
-        if "espo" not in A:
-            continue
-        base = [a for a in A if a != "espo"]
-        es = ms(A["espo"]["total_env_steps"])[0]
-        bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0] if base else math.nan
-        trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
-        et = ms(A["espo"]["wall_time_s"])[0]
-        bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0] if trpo_like \
-            else math.nan
-        src = t["headline_values"]
-        kr, kc = (("trainer_final_ep_ret", "trainer_final_ep_cost") if src == "trainer"
-                  else ("final_ep_ret", "final_ep_cost"))
-        best_base = max(base, key=lambda a: ms(A[a][kr])[0]) if base else None
-        paper = PAPER.get(task, {})
-        rows.append([
-            task, f"{es:,.0f} vs {bs:,.0f}", f"{fmt((bs - es) / bs * 100)}%",
-            f"{paper.get('espo_samples', math.nan) / 1e6:.1f}M vs "
-            f"{paper.get('baseline_samples', math.nan) / 1e6:.0f}M "
-            f"(-{paper.get('saving_pct', math.nan):g}%)",
-            f"{pm(A['espo'][kr], '.1f')} / {pm(A['espo'][kc], '.1f')}",
-            (f"{best_base}: {pm(A[best_base][kr], '.1f')} / "
-             f"{pm(A[best_base][kc], '.1f')}") if best_base else "n/a",
-            f"{t['cost_limit']:g}",
-            f"{t['num_envs']}",
-            f"{t['updates_without_finished_episode']} of {t['updates_total']} "
-            f"({src})",
-            f"{fmt(ms(A['espo']['mode_counts']['soft'])[0])} "
-            f"({fmt(ms(A['espo']['top_ups'])[0])})",
-            f"{fmt((bt - et) / bt * 100)}%"])
-    md.append(table(["task", "samples ESPO vs baselines (mean)", "ESPO saving",
-                     "paper (500 epochs)", "ESPO final EpRet / EpCost",
-                     "best baseline by final EpRet: EpRet / EpCost", "b", "envs",
-                     "updates that finished no episode, all runs (final values from)",
-                     "ESPO soft updates (top-ups)", "ESPO wall-time saving vs TRPO-based "
-                     "baselines (paper: 21-38%)"], rows))
-    md.append("Final EpRet / EpCost = mean ± std over seeds of the mean over the last 10% of "
-              "the updates. 'trainer' = the trainer's own values (`espo_ros.record.report.summary`), "
-              f"used when at most {STALE_SHARE_MAX:.0%} of the task's updates finished no "
-              "episode, so that nearly every value is the mean of episodes finished in that "
-              "update; otherwise 'fresh' = over the updates that finished an episode only "
-              "(see the per-task tables).\n")
 
-    # ---- scaling
-    md.append("## Scaling against the paper\n")
-    rows = []
+HEADLINE_HEADER = [
+    "task", "samples ESPO vs baselines (mean)", "ESPO saving", "paper (500 epochs)",
+    "ESPO final EpRet / EpCost", "best baseline by final EpRet: EpRet / EpCost", "b", "envs",
+    "updates that finished no episode, all runs (final values from)",
+    "ESPO soft updates (top-ups)",
+    "ESPO wall-time saving vs TRPO-based baselines (paper: 21-38%)"]
+
+
+def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
+    """The task's headline row; None when ESPO was not run on it."""
+    A = t["algos"]
+    if "espo" not in A:
+        return None
+    base = [a for a in A if a != "espo"]
+    es = ms(A["espo"]["total_env_steps"])[0]
+    bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0] if base else math.nan
+    trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
+    et = ms(A["espo"]["wall_time_s"])[0]
+    bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0] if trpo_like \
+        else math.nan
+    src = t["headline_values"]
+    kr, kc = (("trainer_final_ep_ret", "trainer_final_ep_cost") if src == "trainer"
+              else ("final_ep_ret", "final_ep_cost"))
+    best_base = max(base, key=lambda a: ms(A[a][kr])[0]) if base else None
+    paper = PAPER.get(task, {})
+    return [
+        task, f"{es:,.0f} vs {bs:,.0f}", f"{fmt((bs - es) / bs * 100)}%",
+        f"{paper.get('espo_samples', math.nan) / 1e6:.1f}M vs "
+        f"{paper.get('baseline_samples', math.nan) / 1e6:.0f}M "
+        f"(-{paper.get('saving_pct', math.nan):g}%)",
+        f"{pm(A['espo'][kr], '.1f')} / {pm(A['espo'][kc], '.1f')}",
+        (f"{best_base}: {pm(A[best_base][kr], '.1f')} / "
+         f"{pm(A[best_base][kc], '.1f')}") if best_base else "n/a",
+        f"{t['cost_limit']:g}",
+        f"{t['num_envs']}",
+        f"{t['updates_without_finished_episode']} of {t['updates_total']} "
+        f"({src})",
+        f"{fmt(ms(A['espo']['mode_counts']['soft'])[0])} "
+        f"({fmt(ms(A['espo']['top_ups'])[0])})",
+        f"{fmt((bt - et) / bt * 100)}%"]
+
+
+def _headline_section(res: dict[str, Any]) -> list[str]:
+    rows = [row for task, t in res.items() if (row := _headline_row(task, t)) is not None]
+    return [
+        "## Headline\n", table(HEADLINE_HEADER, rows),
+        "Final EpRet / EpCost = mean ± std over seeds of the mean over the last 10% of "
+        "the updates. 'trainer' = the trainer's own values "
+        "(`espo_ros.record.report.summary`), "
+        f"used when at most {STALE_SHARE_MAX:.0%} of the task's updates finished no "
+        "episode, so that nearly every value is the mean of episodes finished in that "
+        "update; otherwise 'fresh' = over the updates that finished an episode only "
+        "(see the per-task tables).\n"]
+
+
+SCALING_HEADER = [
+    "task", "paper epochs x X", "here epochs x X", "num_envs",
+    "steps per env per update: ESPO X(1+zeta-) / X / ESPO X(1+zeta+)", "safety_start_epoch",
+    "zeta+ / zeta-", "h+ / h-", "b", "zeta, h, b = preset"]
+
+
+def _scaling_row(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    cfg = t["config"]
+    preset = build_config(task)
+    start = cfg.get("safety_start_epoch")
+    n = t["num_envs"]
+    zp, zm = cfg.get("zeta_plus") or 0.0, cfg.get("zeta_minus") or 0.0
+    per_env = (f"{steps * (1 + zm) / n:,.0f} / {steps / n:,.0f} / "
+               f"{steps * (1 + zp) / n:,.0f}" if isinstance(n, int) and n else "n/a")
+    as_preset = (cfg.get("zeta_plus") == preset.zeta_plus
+                 and cfg.get("zeta_minus") == preset.zeta_minus
+                 and cfg.get("h_plus") == preset.h_plus
+                 and cfg.get("h_minus") == preset.h_minus
+                 and cfg.get("cost_limit") == preset.cost_limit)
+    return [task, f"{preset.epochs} x {preset.steps_per_epoch}",
+            f"{epochs} x {steps}", f"{n}", per_env,
+            f"{preset.safety_start_epoch} -> {start}",
+            f"{cfg.get('zeta_plus')} / {cfg.get('zeta_minus')}",
+            f"{cfg.get('h_plus')} / {cfg.get('h_minus')}", f"{cfg.get('cost_limit')}",
+            "yes" if as_preset else "NO"]
+
+
+def _num_envs_notes(res: dict[str, Any]) -> list[str]:
+    """Why each task has its env count, and how many updates finished no episode."""
+    md = []
     for task, t in res.items():
-        cfg = t["config"]
-        preset = build_config(task)
-        start = cfg.get("safety_start_epoch")
-        n = t["num_envs"]
-        zp, zm = cfg.get("zeta_plus") or 0.0, cfg.get("zeta_minus") or 0.0
-        per_env = (f"{steps * (1 + zm) / n:,.0f} / {steps / n:,.0f} / "
-                   f"{steps * (1 + zp) / n:,.0f}" if isinstance(n, int) and n else "n/a")
-        rows.append([task, f"{preset.epochs} x {preset.steps_per_epoch}",
-                     f"{epochs} x {steps}", f"{n}", per_env,
-                     f"{preset.safety_start_epoch} -> {start}",
-                     f"{cfg.get('zeta_plus')} / {cfg.get('zeta_minus')}",
-                     f"{cfg.get('h_plus')} / {cfg.get('h_minus')}", f"{cfg.get('cost_limit')}",
-                     "yes" if (cfg.get("zeta_plus") == preset.zeta_plus
-                               and cfg.get("zeta_minus") == preset.zeta_minus
-                               and cfg.get("h_plus") == preset.h_plus
-                               and cfg.get("h_minus") == preset.h_minus
-                               and cfg.get("cost_limit") == preset.cost_limit) else "NO"])
-    md.append(table(["task", "paper epochs x X", "here epochs x X", "num_envs",
-                     "steps per env per update: ESPO X(1+zeta-) / X / ESPO X(1+zeta+)",
-                     "safety_start_epoch",
-                     "zeta+ / zeta-", "h+ / h-", "b", "zeta, h, b = preset"], rows))
+        why = NUM_ENVS_WHY.get(task, "") if t["num_envs"] == NUM_ENVS.get(task) else (
+            f"set by --num-envs (the script's default is "
+            f"{NUM_ENVS.get(task, DEFAULT_NUM_ENVS)})")
+        md.append(f"- {task}: {t['num_envs']} env(s){': ' + why if why else ''}. Updates that "
+                  f"finished no episode: {t['updates_without_finished_episode']} of "
+                  f"{t['updates_total']} over all its runs.")
+    if res.get("SafetyReacher-v4", {}).get("num_envs") == 1:
+        md.append("- An earlier version of this benchmark ran SafetyReacher-v4 with 8 envs "
+                  "(175-275 steps per env per update against 1000-step episodes): about 46 of "
+                  "60 updates per run finished no episode, so most updates' modes were decided "
+                  "on stale values. Those runs were replaced by the 1-env runs reported here "
+                  "(run names end in `-e1`).")
+    return md
+
+
+def _scaling_section(res: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    rows = [_scaling_row(task, t, epochs, steps) for task, t in res.items()]
+    md = ["## Scaling against the paper\n", table(SCALING_HEADER, rows)]
     md.append(f"Budget per baseline run: {epochs} x {steps} = {epochs * steps:,} samples "
               f"({epochs * steps / (PAPER_EPOCHS * 16000) * 100:.2f}% of the paper's 8M Reacher "
               f"budget, {epochs * steps / (PAPER_EPOCHS * 20000) * 100:.2f}% of its 10M Hopper "
@@ -567,131 +662,171 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
               "last 100 finished episodes, which can be many updates old. Episodes carry over "
               "from one update to the next, so an env finishes an episode in every update "
               "when its steps per update are at least the longest episode. Per task:\n")
-    for task, t in res.items():
-        why = NUM_ENVS_WHY.get(task, "") if t["num_envs"] == NUM_ENVS.get(task) else (
-            f"set by --num-envs (the script's default is "
-            f"{NUM_ENVS.get(task, DEFAULT_NUM_ENVS)})")
-        md.append(f"- {task}: {t['num_envs']} env(s){': ' + why if why else ''}. Updates that "
-                  f"finished no episode: {t['updates_without_finished_episode']} of "
-                  f"{t['updates_total']} over all its runs.")
-    if res.get("SafetyReacher-v4", {}).get("num_envs") == 1:
-        md.append("- An earlier version of this benchmark ran SafetyReacher-v4 with 8 envs "
-              "(175-275 steps per env per update against 1000-step episodes): about 46 of 60 "
-              "updates per run finished no episode, so most updates' modes were decided on "
-              "stale values. Those runs were replaced by the 1-env runs reported here (run "
-                  "names end in `-e1`).")
+    md += _num_envs_notes(res)
     md.append("")
+    return md
 
-    for task, t in res.items():
-        A = t["algos"]
-        limit = t["cost_limit"]
-        md.append(f"## {task} (cost limit b = {limit:g})\n")
-        md.append(f"![{task}]({task}.png)\n")
-        # ---- samples (Table 1/2)
-        md.append("### Total samples (paper Tables 1 and 2)\n")
-        paper = PAPER.get(task)
-        if paper:
-            md.append(f"Paper (500 epochs): ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
-                      f"{paper['baseline_samples'] / 1e6:.0f}M for every baseline "
-                      f"(-{paper['saving_pct']:g}%).\n")
-        espo_samples = ms(A["espo"]["total_env_steps"])[0] if "espo" in A else math.nan
-        rows = []
-        for algo, a in A.items():
-            m, s = ms(a["total_env_steps"])
-            saving = (m - espo_samples) / m * 100 if algo != "espo" and m else math.nan
-            rows.append([algo, f"{m:,.0f} ± {s:,.0f}", f"{m / (epochs * steps) * 100:.1f}%",
-                         "-" if algo == "espo" else f"{fmt(saving, '.1f')}%"])
-        md.append(table(["algo", "total samples (mean ± std over seeds)",
-                         "of the fixed budget", "ESPO's saving vs this algo"], rows))
-        # ---- samples to target
-        md.append("### Samples to reach a reward target with EpCost within the limit\n")
-        md.append(
-            f"Target = initial EpRet + f x (best final EpRet - initial EpRet), where the best "
-            f"final EpRet is the highest mean over seeds of the final EpRet (mean of the last 10% of "
-            f"fresh updates, see below) of any algorithm on this task "
-            f"({t['best_final_algo']}: {t['best_final_ep_ret']:.2f}) and the initial EpRet is "
-            f"the mean over all runs of the first recorded EpRet ({t['initial_ep_ret']:.2f}). "
-            f"Only fresh updates (that finished at least one episode) are tested: a run "
-            f"reaches the target at the first fresh update where the mean EpRet of its last "
-            f"{SMOOTH} fresh updates is >= the target and their mean EpCost is <= b; the "
-            f"number is TotalEnvSteps at that update. Mean ± std over the seeds that reached "
-            f"it; 'reached' counts them.\n")
-        header = ["algo"]
-        for key, tg in t["targets"].items():
-            header += [f"f={key} (EpRet >= {tg['target_ep_ret']:.2f}): samples",
-                       "reached"]
-        rows = []
-        for algo, a in A.items():
-            row = [algo]
-            for key in t["targets"]:
-                hits = a["samples_to_target"][key]
-                got = [h for h in hits if h is not None]
-                m, s = ms(got)
-                row += [f"{kilo(m)} ± {kilo(s)}" if got else "not reached",
-                        f"{len(got)}/{len(hits)}"]
-            rows.append(row)
-        md.append(table(header, rows))
-        # ---- final performance
-        md.append("### Final EpRet and EpCost (mean ± std over seeds)\n")
-        md.append("'final' = mean over the last 10% (at least 2) of the *fresh* updates, those "
-                  "that finished at least one episode, so that every value comes from the "
-                  "current policy's episodes. 'trainer' = `espo_ros.record.report.summary`'s final "
-                  "value (last 10% of all updates, where an update that finished no episode "
-                  "repeats the mean of the last 100 finished episodes, which can be many "
-                  f"updates old). 'At ESPO's budget' = each run cut at ESPO's mean total "
-                  f"samples ({t['espo_budget']:,.0f}), then the fresh final mean of the "
-                  "updates kept (equal samples instead of equal updates). The plot above shows "
-                  "the fresh updates only.\n")
-        rows = []
-        for algo, a in A.items():
-            rows.append([algo, pm(a["final_ep_ret"], ".2f"), pm(a["final_ep_cost"], ".2f"),
-                         f"{limit:g}", f"{sum(a['cost_ok'])}/{len(a['cost_ok'])}",
-                         pm(a["ep_ret_at_espo_budget"], ".2f"),
-                         pm(a["ep_cost_at_espo_budget"], ".2f"),
-                         pm(a["trainer_final_ep_ret"], ".2f"),
-                         pm(a["trainer_final_ep_cost"], ".2f"),
-                         f"{sum(a['trainer_cost_ok'])}/{len(a['trainer_cost_ok'])}"])
-        md.append(table(["algo", "final EpRet", "final EpCost", "limit b",
-                         "seeds within limit", "EpRet at ESPO's budget",
-                         "EpCost at ESPO's budget", "trainer final EpRet",
-                         "trainer final EpCost", "trainer: seeds within limit"], rows))
-        # ---- update mix
-        md.append("### Update mix (paper Table 3; mean over seeds of the number of updates)\n")
-        md.append(f"Paper: {PAPER_MIX}. reward/soft/cost/lagrangian = the mode of the "
-                  "policy step ('soft' = both directions combined). 'soft+conflict' = updates "
-                  "inside ESPO's soft region [b+h-, b+h+] whose final directions conflicted; "
-                  "the trainer tests this region for every algorithm, so for the baselines it "
-                  "counts the updates that ESPO's rule would have topped up. 'top-ups' = "
-                  "updates that ESPO did top up to X(1+zeta+) (decided on the first batch, so "
-                  "it can differ from soft+conflict, which is measured after the top-up).\n")
-        rows = []
-        for algo, a in A.items():
-            mc = a["mode_counts"]
-            rows.append([algo] + [fmt(ms(mc[m])[0], ".1f") for m in
-                                  ("reward", "soft", "cost", "lagrangian")]
-                        + [fmt(ms(a["soft_and_conflict"])[0], ".1f"),
-                           fmt(ms(a["top_ups"])[0], ".1f"),
-                           fmt(ms(a["episodes_per_update"])[0], ".1f"),
-                           fmt(ms(a["updates_without_finished_episode"])[0], ".1f"),
-                           fmt(ms(a["cost_steps_on_stale_window"])[0], ".1f")])
-        md.append(table(["algo", "reward", "soft", "cost", "lagrangian", "soft+conflict",
-                         "top-ups", "episodes finished / update",
-                         "updates with no finished episode",
-                         "cost steps decided on the last-100 window"], rows))
-        # ---- wall clock
-        md.append("### Wall-clock time per run (trainer's Time/Total, mean ± std over seeds)\n")
-        md.append(f"Paper: {PAPER_TIME}.\n")
-        espo_t = ms(A["espo"]["wall_time_s"])[0] if "espo" in A else math.nan
-        rows = []
-        for algo, a in A.items():
-            m, _ = ms(a["wall_time_s"])
-            rows.append([algo, pm(a["wall_time_s"], ".1f"),
-                         "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"])
-        md.append(table(["algo", "wall time [s]", "ESPO's saving vs this algo"], rows))
-        md.append("### What these runs show\n")
-        md.append("\n".join(f"- {line}" for line in observations(task, t, epochs, steps)) + "\n")
 
-    md.append("## Caveats\n")
+def _samples_section(task: str, A: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    """Total samples per algorithm (the paper's Tables 1 and 2)."""
+    md = ["### Total samples (paper Tables 1 and 2)\n"]
+    paper = PAPER.get(task)
+    if paper:
+        md.append(f"Paper (500 epochs): ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
+                  f"{paper['baseline_samples'] / 1e6:.0f}M for every baseline "
+                  f"(-{paper['saving_pct']:g}%).\n")
+    espo_samples = ms(A["espo"]["total_env_steps"])[0] if "espo" in A else math.nan
+    rows = []
+    for algo, a in A.items():
+        m, s = ms(a["total_env_steps"])
+        saving = (m - espo_samples) / m * 100 if algo != "espo" and m else math.nan
+        rows.append([algo, f"{m:,.0f} ± {s:,.0f}", f"{m / (epochs * steps) * 100:.1f}%",
+                     "-" if algo == "espo" else f"{fmt(saving, '.1f')}%"])
+    md.append(table(["algo", "total samples (mean ± std over seeds)",
+                     "of the fixed budget", "ESPO's saving vs this algo"], rows))
+    return md
+
+
+def _targets_section(t: dict[str, Any]) -> list[str]:
+    """Samples to reach each reward target with EpCost within the limit."""
+    text = (
+        f"Target = initial EpRet + f x (best final EpRet - initial EpRet), where the best "
+        f"final EpRet is the highest mean over seeds of the final EpRet (mean of the last "
+        f"10% of fresh updates, see below) of any algorithm on this task "
+        f"({t['best_final_algo']}: {t['best_final_ep_ret']:.2f}) and the initial EpRet is "
+        f"the mean over all runs of the first recorded EpRet ({t['initial_ep_ret']:.2f}). "
+        f"Only fresh updates (that finished at least one episode) are tested: a run "
+        f"reaches the target at the first fresh update where the mean EpRet of its last "
+        f"{SMOOTH} fresh updates is >= the target and their mean EpCost is <= b; the "
+        f"number is TotalEnvSteps at that update. Mean ± std over the seeds that reached "
+        f"it; 'reached' counts them.\n")
+    header = ["algo"]
+    for key, tg in t["targets"].items():
+        header += [f"f={key} (EpRet >= {tg['target_ep_ret']:.2f}): samples", "reached"]
+    rows = []
+    for algo, a in t["algos"].items():
+        row = [algo]
+        for key in t["targets"]:
+            hits = a["samples_to_target"][key]
+            got = [h for h in hits if h is not None]
+            m, s = ms(got)
+            row += [f"{kilo(m)} ± {kilo(s)}" if got else "not reached",
+                    f"{len(got)}/{len(hits)}"]
+        rows.append(row)
+    return ["### Samples to reach a reward target with EpCost within the limit\n", text,
+            table(header, rows)]
+
+
+FINALS_HEADER = ["algo", "final EpRet", "final EpCost", "limit b", "seeds within limit",
+                 "EpRet at ESPO's budget", "EpCost at ESPO's budget", "trainer final EpRet",
+                 "trainer final EpCost", "trainer: seeds within limit"]
+
+
+def _finals_section(t: dict[str, Any]) -> list[str]:
+    """Final EpRet and EpCost: fresh, at ESPO's budget and the trainer's own."""
+    limit = t["cost_limit"]
+    text = ("'final' = mean over the last 10% (at least 2) of the *fresh* updates, those "
+            "that finished at least one episode, so that every value comes from the "
+            "current policy's episodes. 'trainer' = `espo_ros.record.report.summary`'s "
+            "final value (last 10% of all updates, where an update that finished no episode "
+            "repeats the mean of the last 100 finished episodes, which can be many "
+            f"updates old). 'At ESPO's budget' = each run cut at ESPO's mean total "
+            f"samples ({t['espo_budget']:,.0f}), then the fresh final mean of the "
+            "updates kept (equal samples instead of equal updates). The plot above shows "
+            "the fresh updates only.\n")
+    rows = []
+    for algo, a in t["algos"].items():
+        rows.append([algo, pm(a["final_ep_ret"], ".2f"), pm(a["final_ep_cost"], ".2f"),
+                     f"{limit:g}", f"{sum(a['cost_ok'])}/{len(a['cost_ok'])}",
+                     pm(a["ep_ret_at_espo_budget"], ".2f"),
+                     pm(a["ep_cost_at_espo_budget"], ".2f"),
+                     pm(a["trainer_final_ep_ret"], ".2f"),
+                     pm(a["trainer_final_ep_cost"], ".2f"),
+                     f"{sum(a['trainer_cost_ok'])}/{len(a['trainer_cost_ok'])}"])
+    return ["### Final EpRet and EpCost (mean ± std over seeds)\n", text,
+            table(FINALS_HEADER, rows)]
+
+
+MIX_HEADER = ["algo", "reward", "soft", "cost", "lagrangian", "soft+conflict", "top-ups",
+              "episodes finished / update", "updates with no finished episode",
+              "cost steps decided on the last-100 window"]
+
+
+def _mix_section(A: dict[str, Any]) -> list[str]:
+    """How many updates of each mode (the paper's Table 3)."""
+    text = (f"Paper: {PAPER_MIX}. reward/soft/cost/lagrangian = the mode of the "
+            "policy step ('soft' = both directions combined). 'soft+conflict' = updates "
+            "inside ESPO's soft region [b+h-, b+h+] whose final directions conflicted; "
+            "the trainer tests this region for every algorithm, so for the baselines it "
+            "counts the updates that ESPO's rule would have topped up. 'top-ups' = "
+            "updates that ESPO did top up to X(1+zeta+) (decided on the first batch, so "
+            "it can differ from soft+conflict, which is measured after the top-up).\n")
+    rows = []
+    for algo, a in A.items():
+        mc = a["mode_counts"]
+        rows.append([algo] + [fmt(ms(mc[m])[0], ".1f") for m in
+                              ("reward", "soft", "cost", "lagrangian")]
+                    + [fmt(ms(a["soft_and_conflict"])[0], ".1f"),
+                       fmt(ms(a["top_ups"])[0], ".1f"),
+                       fmt(ms(a["episodes_per_update"])[0], ".1f"),
+                       fmt(ms(a["updates_without_finished_episode"])[0], ".1f"),
+                       fmt(ms(a["cost_steps_on_stale_window"])[0], ".1f")])
+    return ["### Update mix (paper Table 3; mean over seeds of the number of updates)\n", text,
+            table(MIX_HEADER, rows)]
+
+
+def _wall_section(A: dict[str, Any]) -> list[str]:
+    """Wall-clock time per run against ESPO's."""
+    espo_t = ms(A["espo"]["wall_time_s"])[0] if "espo" in A else math.nan
+    rows = []
+    for algo, a in A.items():
+        m, _ = ms(a["wall_time_s"])
+        rows.append([algo, pm(a["wall_time_s"], ".1f"),
+                     "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"])
+    return ["### Wall-clock time per run (trainer's Time/Total, mean ± std over seeds)\n",
+            f"Paper: {PAPER_TIME}.\n",
+            table(["algo", "wall time [s]", "ESPO's saving vs this algo"], rows)]
+
+
+def _task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    """One task's chapter: plot, tables and observations."""
+    A = t["algos"]
+    md = [f"## {task} (cost limit b = {t['cost_limit']:g})\n", f"![{task}]({task}.png)\n"]
+    md += _samples_section(task, A, epochs, steps)
+    md += _targets_section(t)
+    md += _finals_section(t)
+    md += _mix_section(A)
+    md += _wall_section(A)
+    md.append("### What these runs show\n")
+    md.append(bullets(observations(task, t, epochs, steps)))
+    return md
+
+
+def _task_caveats(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    """Stale updates and single-env noise, where they apply to the task."""
+    caveats = []
+    idle = ms([v for a in t["algos"].values()
+               for v in a["updates_without_finished_episode"]])[0]
+    n = t["num_envs"]
+    if idle >= 1:
+        caveats.append(
+            f"{task}: on average {idle:.1f} of {epochs} updates per run finished no "
+            f"episode (the {n} env(s) share X = {steps} samples, i.e. "
+            f"{steps / n:,.0f} steps per env per update before zeta); those updates "
+            "report, and decide their mode from, the EpRet/EpCost of the last 100 "
+            "finished episodes (before any episode finished, J_c is the cost rate x "
+            "1000), so there the cost signal lags the policy.")
+    if n == 1:
+        caveats.append(
+            f"{task}: with 1 env each update's episodes come from one env, i.e. 1-2 "
+            "episodes per update (the trainer's EpRet/EpCost are their mean), so the "
+            "per-update values are noisier than with many envs; the finals average the "
+            "last 10% of updates.")
+    return caveats
+
+
+def _caveats_section(res: dict[str, Any], epochs: int, steps: int,
+                     load_note: str) -> list[str]:
     caveats = [
         f"Budgets are {epochs} epochs x X={steps} instead of 500 x 16000/20000, i.e. well "
         "under 2% of the paper's samples: these are early-training curves, and final values "
@@ -701,23 +836,7 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
         "budget as such; whether reward and cost match the baselines at the end of a full "
         "500-epoch run is not tested here."]
     for task, t in res.items():
-        idle = ms([v for a in t["algos"].values()
-                   for v in a["updates_without_finished_episode"]])[0]
-        n = t["num_envs"]
-        if idle >= 1:
-            caveats.append(
-                f"{task}: on average {idle:.1f} of {epochs} updates per run finished no "
-                f"episode (the {n} env(s) share X = {steps} samples, i.e. "
-                f"{steps / n:,.0f} steps per env per update before zeta); those updates "
-                "report, and decide their mode from, the EpRet/EpCost of the last 100 "
-                "finished episodes (before any episode finished, J_c is the cost rate x "
-                "1000), so there the cost signal lags the policy.")
-        if n == 1:
-            caveats.append(
-                f"{task}: with 1 env each update's episodes come from one env, i.e. 1-2 "
-                "episodes per update (the trainer's EpRet/EpCost are their mean), so the "
-                "per-update values are noisier than with many envs; the finals average the "
-                "last 10% of updates.")
+        caveats += _task_caveats(task, t, epochs, steps)
     caveats.append(
         "Wall-clock time was measured with two training runs at once on 2 cores, with other "
         "work on the machine at the same time"
@@ -725,7 +844,31 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
         + "; compare it only roughly, and only within a task: the runs of different tasks can "
         "come from different benchmark invocations (see the start times above), and the load "
         "average is the last invocation's.")
-    md.append("\n".join(f"- {c}" for c in caveats) + "\n")
+    return ["## Caveats\n", bullets(caveats)]
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    return str(o)
+
+
+def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
+                 wall_total_s: float | None, load_note: str = "") -> dict[str, Any]:
+    """OUT/README.md and OUT/results.json from the runs; returns the analysis by task."""
+    res = analyse(runs)
+    now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    machine = machine_info()
+    epochs = int(runs[0].meta.get("epochs", "0") or 0)
+    steps = int(runs[0].meta.get("steps_per_epoch", "0") or 0)
+    md = _intro_section(runs, res, command, run_command, wall_total_s, now, machine)
+    md += _headline_section(res)
+    md += _scaling_section(res, epochs, steps)
+    for task, t in res.items():
+        md += _task_section(task, t, epochs, steps)
+    md += _caveats_section(res, epochs, steps, load_note)
     (out / "README.md").write_text("\n".join(md))
     data = {"generated": now, "command": command, "run_command": run_command,
             "machine": machine, "epochs": epochs, "steps_per_epoch": steps,
@@ -737,24 +880,15 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     return res
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    return str(o)
-
-
-def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
-    """Factual sentences computed from the numbers (no hand-written claims)."""
-    A, limit = t["algos"], t["cost_limit"]
-    lines = []
-    if "espo" not in A:
-        return ["ESPO was not run on this task."]
+# --------------------------------------------------------------------------- observations
+def _espo_observations(task: str, t: dict[str, Any]) -> list[str]:
+    """ESPO's samples against the baselines', episodes per update and ESPO's update mix."""
+    A = t["algos"]
     e = A["espo"]
-    es = ms(e["total_env_steps"])[0]
+    lines = []
     base = [a for a in A if a != "espo"]
     if base:
+        es = ms(e["total_env_steps"])[0]
         bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0]
         paper = PAPER.get(task)
         ref = f" (paper: -{paper['saving_pct']:g}%)" if paper else ""
@@ -775,6 +909,13 @@ def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[
     if soft == 0:
         lines.append("ESPO never entered the soft region at this scale, so every update took "
                      "X(1+zeta-) samples and ESPO behaved like PCRPO/CRPO with a smaller batch.")
+    return lines
+
+
+def _final_observations(t: dict[str, Any]) -> list[str]:
+    """Final EpRet ranking, who keeps EpCost within b and which targets were reached."""
+    A, limit = t["algos"], t["cost_limit"]
+    lines = []
     ret_rank = sorted(A, key=lambda a: -ms(A[a]["final_ep_ret"])[0])
     lines.append("Final EpRet ranking: " + ", ".join(
         f"{a} {ms(A[a]['final_ep_ret'])[0]:.2f}" for a in ret_rank) + ".")
@@ -794,13 +935,23 @@ def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[
         lines.append(f"Target f={key} (EpRet >= {tg['target_ep_ret']:.2f}, cost within b) "
                      f"reached by: " + ", ".join(f"{a} {n}/{len(A[a]['seeds'])}"
                                                  for a, n in reached.items()) + ".")
+    return lines
+
+
+def _comparison_observations(t: dict[str, Any]) -> list[str]:
+    """ESPO against PCRPO, every algorithm at ESPO's budget, and wall-clock time."""
+    A = t["algos"]
+    e = A["espo"]
+    es = ms(e["total_env_steps"])[0]
+    lines = []
     if "pcrpo" in A:
         dr = ms(e["final_ep_ret"])[0] - ms(A["pcrpo"]["final_ep_ret"])[0]
+        ps = ms(A["pcrpo"]["total_env_steps"])[0]
         lines.append(f"ESPO vs PCRPO (same algorithm, zeta = 0): final EpRet "
                      f"{'+' if dr >= 0 else ''}{dr:.2f}, final EpCost "
                      f"{ms(e['final_ep_cost'])[0]:.2f} vs {ms(A['pcrpo']['final_ep_cost'])[0]:.2f}"
-                     f", samples {(ms(A['pcrpo']['total_env_steps'])[0] - es) / ms(A['pcrpo']['total_env_steps'])[0] * 100:.1f}% fewer.")
-    if base:
+                     f", samples {(ps - es) / ps * 100:.1f}% fewer.")
+    if any(a != "espo" for a in A):
         lines.append(f"At equal samples ({t['espo_budget']:,.0f}, ESPO's total): EpRet / EpCost "
                      + ", ".join(f"{a} {ms(A[a]['ep_ret_at_espo_budget'])[0]:.2f} / "
                                  f"{ms(A[a]['ep_cost_at_espo_budget'])[0]:.2f}" for a in A)
@@ -814,6 +965,14 @@ def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[
                      + (f", PPO-Lagrangian {ms(A['ppo_lag']['wall_time_s'])[0]:.0f}s"
                         if "ppo_lag" in A else "") + ".")
     return lines
+
+
+def observations(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
+    """Factual sentences computed from the numbers (no hand-written claims).
+    (epochs and steps are not used at present.)"""
+    if "espo" not in t["algos"]:
+        return ["ESPO was not run on this task."]
+    return _espo_observations(task, t) + _final_observations(t) + _comparison_observations(t)
 
 
 # --------------------------------------------------------------------------- main
@@ -856,37 +1015,44 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    out: Path = args.out.resolve()
-    runs_dir = out / "runs"
+def _this_command(argv: list[str] | None) -> str:
+    """This invocation as a command line run from the repository root."""
     raw = sys.argv[1:] if argv is None else argv
     try:
         script = Path(__file__).resolve().relative_to(REPO)
     except ValueError:
         script = Path(__file__).resolve()
-    command = shlex.join([".venv/bin/python", str(script), *raw])
-    run_command = None
-    wall = None
-    load_note = ""
+    return shlex.join([".venv/bin/python", str(script), *raw])
+
+
+def _train(args: argparse.Namespace, out: Path, command: str) -> tuple[float, str]:
+    """Runs the benchmark and stamps OUT/run_command.json; (wall seconds, load note)."""
+    load_start = loadavg()
+    t0 = time.perf_counter()
+    run_benchmark(args, out / "runs")
+    wall = time.perf_counter() - t0
+    load_note = f"{load_start} at the start, {loadavg()} at the end of the training"
+    out.mkdir(parents=True, exist_ok=True)
     stamp = out / "run_command.json"
-    if not args.report_only:
-        load_start = loadavg()
-        t0 = time.perf_counter()
-        run_benchmark(args, runs_dir)
-        wall = time.perf_counter() - t0
-        load_note = f"{load_start} at the start, {loadavg()} at the end of the training"
-        run_command = command
-        out.mkdir(parents=True, exist_ok=True)
-        prev = json.loads(stamp.read_text()) if stamp.exists() else {}
-        stamp.write_text(json.dumps({"command": command, "finished": _dt.datetime.now()
-                                     .astimezone().isoformat(timespec="seconds"),
-                                     "wall_s": wall, "load": load_note,
-                                     "previous": prev or None}, indent=2) + "\n")
-    elif stamp.exists():
-        stamped = json.loads(stamp.read_text())
-        run_command, wall = stamped.get("command"), stamped.get("wall_s")
-        load_note = stamped.get("load", "")
+    prev = json.loads(stamp.read_text()) if stamp.exists() else {}
+    stamp.write_text(json.dumps({"command": command, "finished": _dt.datetime.now()
+                                 .astimezone().isoformat(timespec="seconds"),
+                                 "wall_s": wall, "load": load_note,
+                                 "previous": prev or None}, indent=2) + "\n")
+    return wall, load_note
+
+
+def _stamped(out: Path) -> tuple[str | None, float | None, str]:
+    """(command, wall seconds, load note) of the last benchmark that trained into OUT."""
+    stamp = out / "run_command.json"
+    if not stamp.exists():
+        return None, None, ""
+    stamped = json.loads(stamp.read_text())
+    return stamped.get("command"), stamped.get("wall_s"), stamped.get("load", "")
+
+
+def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
+    """The complete .mcap records of the requested runs; the others are reported, left out."""
     paths = []
     for task in args.tasks:
         for algo in args.algos:
@@ -899,23 +1065,23 @@ def main(argv: list[str] | None = None) -> int:
                     say(f"report: {mcap.name} is {state}; left out")
     if not paths:
         raise SystemExit(f"no complete .mcap records under {runs_dir}")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    out: Path = args.out.resolve()
+    command = _this_command(argv)
+    if not args.report_only:
+        wall, load_note = _train(args, out, command)
+        run_command: str | None = command
+    else:
+        run_command, wall, load_note = _stamped(out)
+    paths = _complete_records(args, out / "runs")
     say(f"report: loading {len(paths)} MCAP record(s)")
     runs = [load_run(p) for p in paths]
     res = write_report(out, runs, command, run_command, wall, load_note)
-    for task in res:
-        algos: dict[str, list[RunData]] = {}
-        for r in runs:
-            if r.task == task:
-                algos.setdefault(r.algo, []).append(r)
-        paper = PAPER.get(task)
-        sub = (f"paper: ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
-               f"{paper['baseline_samples'] / 1e6:.0f}M samples (-{paper['saving_pct']:g}%) "
-               f"over 500 epochs" if paper else "")
-        e = int(runs[0].meta.get("epochs", 0))
-        x = int(runs[0].meta.get("steps_per_epoch", 0))
-        sub += (f"; here {e} epochs x X={x}, {res[task]['num_envs']} env(s), seeds "
-                f"{', '.join(sorted({r.seed for r in runs}))}")
-        plot_task(task, algos, res[task]["cost_limit"], out / f"{task}.png", sub)
+    plot_tasks(out, runs, res)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
         f"{', '.join(f'{t}.png' for t in res)}")
     return 0

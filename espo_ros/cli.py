@@ -12,7 +12,7 @@ from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.record.reader import inspect, recover
-from espo_ros.record.report import load_run, summary, write_report
+from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
 
 
@@ -66,9 +66,8 @@ def cmd_envs(_: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    # torch, MuJoCo and (over ROS) the launcher: only for the commands that train.
-    from espo_ros.run.inprocess import train_inprocess
-    from espo_ros.run.launcher import train_ros
+    from espo_ros.run.inprocess import train_inprocess  # torch: only for the commands that train
+    from espo_ros.run.launcher import train_ros  # torch via the run folder: idem
 
     if args.resume and not Path(args.resume).exists():
         raise ConfigError(f"--resume {args.resume}: no such checkpoint or run folder")
@@ -130,6 +129,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from espo_ros.record.report import write_report  # matplotlib: only for this command
+
     out = Path(args.out or "report")
     write_report([Path(p) for p in args.files], out)
     print((out / "report.txt").read_text())

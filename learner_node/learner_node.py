@@ -19,6 +19,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT
+from espo_ros.algo.state import policy_payload
 from espo_ros.algo.trainer import Metrics, Trainer
 from espo_ros.config import (
     CONFIG_FIELDS,
@@ -37,7 +39,8 @@ from espo_ros.contract import (
     SIM_TRANSITIONS,
     in_namespace,
 )
-from espo_ros.ros.convert import policy_msg, stats_msg
+from espo_ros.record.fields import policy_fields
+from espo_ros.ros.convert import stats_msg, to_msg
 from espo_ros.ros.node_help import print_help_if_asked
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
@@ -98,9 +101,9 @@ class LearnerNode(Node):
         self.stats_pub.publish(stats_msg(row))
 
     def publish_policy(self, trainer: Trainer) -> None:
-        msg = policy_msg(trainer)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.policy_pub.publish(msg)
+        payload = policy_payload(trainer)  # safetensors of policy + normaliser, never pickle
+        self.policy_pub.publish(to_msg(PolicyCheckpoint, policy_fields(
+            trainer.epoch, CHECKPOINT_FORMAT, payload, self.get_clock().now().nanoseconds)))
 
     def flush_publishers(self, timeout: float = 5.0) -> None:
         """Waits (bounded) until subscribers such as the recorder have the last messages."""

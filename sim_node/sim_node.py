@@ -34,7 +34,8 @@ from espo_ros.contract import (
 )
 from espo_ros.envs.tasks import TASKS, task_spec
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.ros.convert import check_command, f64, step_to_msg
+from espo_ros.record.fields import f64, time_fields
+from espo_ros.ros.convert import check_command, spec_msg, step_to_msg
 from espo_ros.ros.node_help import print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 
@@ -49,11 +50,6 @@ class SimParams:
     idle_timeout: float
 
 
-def time_msg(seconds: float) -> Time:
-    sec = int(seconds)
-    return Time(sec=sec, nanosec=int(round((seconds - sec) * 1e9)) % 1_000_000_000)
-
-
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim_node")
@@ -62,7 +58,10 @@ class SimNode(Node):
                                  self.params.env_index_offset)
         self.sim_id = self.get_namespace().rstrip("/") + "/" + self.get_name()
         self.next_step = 0  # the index the next command must carry; never rewinds
-        self.sim_time = 0.0  # advances by dt per vector step, across resets
+        # Sim time in integer ns: advances by dt per vector step, across resets (never
+        # rewound), exactly as the in-process record stamps it.
+        self.sim_time_ns = 0
+        self.dt_ns = round(self.env.dt * 1e9)
         self.rejected = 0
         self.clipped_total = 0
         self.last_seed = self.params.seed
@@ -109,18 +108,7 @@ class SimNode(Node):
 
     # ---------------------------------------------------------------- messages
     def publish_spec(self) -> None:
-        spec = self.env.spec
-        msg = EnvSpec()
-        msg.header.stamp = time_msg(self.sim_time)
-        msg.task, msg.sim_id = self.params.task, self.sim_id
-        msg.num_envs, msg.obs_dim, msg.act_dim = (self.env.num_envs, self.env.obs_dim,
-                                                  self.env.act_dim)
-        msg.action_low, msg.action_high = f64(self.env.action_low), f64(self.env.action_high)
-        msg.dt, msg.max_episode_steps = self.env.dt, self.env.max_episode_steps
-        msg.cost_limit_hint = spec.default_cost_limit
-        msg.seed, msg.env_index_offset = self.last_seed, self.params.env_index_offset
-        msg.cost_description = spec.cost_description
-        self.spec_pub.publish(msg)
+        self.spec_pub.publish(spec_msg(self.env, self.last_seed, self.sim_id, self.sim_time_ns))
 
     def reject(self, reason: str, step_index: int) -> None:
         self.rejected += 1
@@ -143,11 +131,11 @@ class SimNode(Node):
         actions = np.frombuffer(msg.actions, dtype=np.float64).reshape(
             self.env.num_envs, self.env.act_dim)
         step = self.env.step(actions)
-        self.sim_time += self.env.dt
+        self.sim_time_ns += self.dt_ns
         if step.clipped_actions:
             self.clipped_total += step.clipped_actions
         out = step_to_msg(step, msg.step_index, self.sim_id)
-        out.header.stamp = time_msg(self.sim_time)
+        out.header.stamp = Time(**time_fields(self.sim_time_ns))
         self.next_step += 1
         self.step_pub.publish(out)
         if self.clock_pub is not None:

@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from espo_ros.algo.trainer import METRIC_KEYS
+from espo_ros.contract import UPDATE_STATS_TYPE
+from espo_ros.record.cdr import CdrEncoder
+from espo_ros.record.fields import stats_fields
 from espo_ros.record.qos import qos_profile_yaml
 from espo_ros.record.reader import recover
 from espo_ros.record.report import (
@@ -35,14 +37,18 @@ TASK = "SafetyHopperVelocity-v1"
 ESPO_MODES = ["reward"] * 8 + ["soft"] * 5 + ["cost"] * 5 + ["reward"] * 2
 
 
-@pytest.fixture(scope="module")
-def ros() -> tuple[Any, Any, Any]:
-    """serialize_message, stats_msg and std_msgs String (imported here: they need rclpy)."""
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import String
+STRING_METRICS = ("ESPO/Mode", "ESPO/SampleTiming")
 
-    from espo_ros.ros.convert import stats_msg
-    return serialize_message, stats_msg, String
+
+@pytest.fixture(scope="module")
+def encoder() -> CdrEncoder:
+    """The ROS-free CDR encoder the in-process recorder uses (test_cdr checks it on rclpy)."""
+    return CdrEncoder()
+
+
+def report_columns(row: dict[str, Any]) -> list[str]:
+    """What the report makes of a trainer row: its numbers in order, then the strings."""
+    return [k for k, v in row.items() if not isinstance(v, str)] + list(STRING_METRICS)
 
 
 def make_rows(modes: list[str], seed: int = 0, cost_limit: float = 25.0,
@@ -80,7 +86,6 @@ def make_rows(modes: list[str], seed: int = 0, cost_limit: float = 25.0,
             "Time/Rollout": t_rollout, "Time/Update": t_update,
             "Time/Epoch": t_rollout + t_update, "Time/Total": wall,
         }
-        assert list(row) == list(METRIC_KEYS)
         rows.append(row)
     return rows
 
@@ -98,23 +103,23 @@ def make_meta(seed: int = 0, algo: str = "espo", epochs: int = 20,
             "started_at": "2025-01-01T00:00:00Z"}
 
 
-def record(path: Path, ros: tuple[Any, Any, Any], rows: list[dict[str, Any]],
-           meta: dict[str, str] | None, *, stats: bool = True, chunk_size: int = 1 << 20) -> Path:
-    """A run recording as the recorder node writes it: stats, a command topic, espo_run."""
-    serialize, stats_msg, String = ros
+def record(path: Path, encoder: CdrEncoder, rows: list[dict[str, Any]],
+           meta: dict[str, str] | None, *, stats: bool = True, chunk_size: int = 1 << 20,
+           stats_topics: tuple[str, ...] = (STATS_TOPIC,)) -> Path:
+    """A run recording as the recorders write it: stats, a command topic, espo_run."""
     with RunRecorder(path, chunk_size=chunk_size,
                      metadata={"espo_run": meta} if meta is not None else None) as rec:
         other = rec.add_channel("/espo/learner/command", "std_msgs/msg/String",
                                 qos_profile_yaml())
-        sid = rec.add_channel(STATS_TOPIC, "espo_msgs/msg/UpdateStats",
-                              qos_profile_yaml(depth=100)) if stats else None
+        sids = [rec.add_channel(topic, UPDATE_STATS_TYPE, qos_profile_yaml(depth=100))
+                for topic in stats_topics] if stats else []
         for i, row in enumerate(rows):
             t = T0_NS + i * 1_000_000_000
-            rec.write(other, serialize(String(data=f"update {i}")), t, t)
-            if sid is not None:
-                msg = stats_msg(row)
-                msg.header.stamp.sec = t // 1_000_000_000
-                rec.write(sid, serialize(msg), t + 1, t + 1)
+            rec.write(other, encoder.encode("std_msgs/msg/String", {"data": f"update {i}"}),
+                      t, t)
+            for sid in sids:
+                rec.write(sid, encoder.encode(UPDATE_STATS_TYPE, stats_fields(row, t)),
+                          t + 1, t + 1)
     return path
 
 
@@ -125,9 +130,9 @@ def same(a: Any, b: Any) -> bool:
 
 
 @pytest.fixture
-def espo_run(tmp_path: Path, ros) -> tuple[Path, list[dict[str, Any]], dict[str, str]]:
+def espo_run(tmp_path: Path, encoder) -> tuple[Path, list[dict[str, Any]], dict[str, str]]:
     rows, meta = make_rows(ESPO_MODES), make_meta()
-    return record(tmp_path / "hopper-espo-s0.mcap", ros, rows, meta), rows, meta
+    return record(tmp_path / "hopper-espo-s0.mcap", encoder, rows, meta), rows, meta
 
 
 # --- load_run ----------------------------------------------------------------------------------
@@ -138,8 +143,8 @@ def test_load_run_returns_values_written(espo_run) -> None:
     assert run.path == path and run.meta == meta
     assert len(run.rows) == len(rows)
     for got, want in zip(run.rows, rows):
-        assert list(got)[:len(METRIC_KEYS)] == list(METRIC_KEYS)
-        for key in METRIC_KEYS:
+        assert list(got) == report_columns(want)  # the message's keys in order, then strings
+        for key in want:
             assert same(got[key], want[key]), (key, got[key], want[key])
     first = run.rows[0]
     assert isinstance(first["ESPO/ToppedUp"], bool) and isinstance(first["ESPO/Conflict"], bool)
@@ -147,8 +152,8 @@ def test_load_run_returns_values_written(espo_run) -> None:
     assert run.rows[3]["ESPO/h_plus"] == math.inf
 
 
-def test_file_without_stats_raises_clear_error(tmp_path: Path, ros) -> None:
-    path = record(tmp_path / "nostats.mcap", ros, make_rows(ESPO_MODES[:3]), make_meta(),
+def test_file_without_stats_raises_clear_error(tmp_path: Path, encoder) -> None:
+    path = record(tmp_path / "nostats.mcap", encoder, make_rows(ESPO_MODES[:3]), make_meta(),
                   stats=False)
     with pytest.raises(ValueError, match="no espo_msgs/msg/UpdateStats") as err:
         load_run(path)
@@ -159,9 +164,9 @@ def test_file_without_stats_raises_clear_error(tmp_path: Path, ros) -> None:
     assert not (tmp_path / "out").exists()
 
 
-def test_unfinished_file_points_to_recover(tmp_path: Path, ros) -> None:
+def test_unfinished_file_points_to_recover(tmp_path: Path, encoder) -> None:
     rows = make_rows(ESPO_MODES)
-    full = record(tmp_path / "full.mcap", ros, rows, make_meta(), chunk_size=600)
+    full = record(tmp_path / "full.mcap", encoder, rows, make_meta(), chunk_size=600)
     cut = tmp_path / "crashed.mcap"
     data = full.read_bytes()
     cut.write_bytes(data[:len(data) - 300])  # footer and part of the summary lost
@@ -203,9 +208,9 @@ def test_summary_numbers(espo_run) -> None:
     assert s["wall_time_s"] == rows[-1]["Time/Total"]
 
 
-def test_summary_cost_over_limit(tmp_path: Path, ros) -> None:
+def test_summary_cost_over_limit(tmp_path: Path, encoder) -> None:
     rows = make_rows(["lagrangian"] * 12, cost_start=30.0, cost_slope=0.0)
-    s = summary(load_run(record(tmp_path / "lag.mcap", ros, rows, make_meta(algo="trpo_lag"))))
+    s = summary(load_run(record(tmp_path / "lag.mcap", encoder, rows, make_meta(algo="trpo_lag"))))
     assert s["mode_counts"] == {"reward": 0, "soft": 0, "cost": 0, "lagrangian": 12}
     assert s["final_ep_cost"] == 30.0 and s["cost_ok"] is False and s["top_ups"] == 6
 
@@ -219,9 +224,9 @@ def test_final_mean_edges() -> None:
     assert final_mean(np.array([1.0] * 18 + [math.nan, 4.0])) == 4.0  # NaN ignored
 
 
-def test_summary_without_metadata_uses_rows(tmp_path: Path, ros) -> None:
+def test_summary_without_metadata_uses_rows(tmp_path: Path, encoder) -> None:
     rows = make_rows(ESPO_MODES[:5], cost_limit=10.0)
-    run = load_run(record(tmp_path / "bare.mcap", ros, rows, None))
+    run = load_run(record(tmp_path / "bare.mcap", encoder, rows, None))
     assert run.meta == {} and run.rows[0]["ESPO/SampleTiming"] == ""
     s = summary(run)
     assert s["cost_limit"] == 10.0 and s["epochs_planned"] is None
@@ -257,7 +262,7 @@ def test_write_report_single_run(espo_run, tmp_path: Path) -> None:
         f.seek(0)
         table = list(csv.DictReader(f))
     assert ",".join(header).startswith("Train/Epoch,TotalEnvSteps,Metrics/EpRet,Metrics/EpCost")
-    assert header == list(METRIC_KEYS)
+    assert header == result.runs[0].columns == report_columns(rows[0])
     assert len(table) == len(rows)
     for got, want in zip(table, rows):
         assert int(got["Train/Epoch"]) == want["Train/Epoch"]
@@ -292,11 +297,11 @@ def test_pngs_are_valid(espo_run, tmp_path: Path) -> None:
         assert data[:8] == PNG_SIGNATURE and len(data) > 1024, png
 
 
-def test_multi_seed_groups(tmp_path: Path, ros) -> None:
-    paths = [record(tmp_path / f"hopper-espo-s{s}.mcap", ros, make_rows(ESPO_MODES, seed=s),
+def test_multi_seed_groups(tmp_path: Path, encoder) -> None:
+    paths = [record(tmp_path / f"hopper-espo-s{s}.mcap", encoder, make_rows(ESPO_MODES, seed=s),
                     make_meta(seed=s)) for s in (0, 1)]
     lag_rows = make_rows(["lagrangian"] * 15, seed=2, cost_start=30.0, cost_slope=0.0)
-    paths.append(record(tmp_path / "hopper-lag-s0.mcap", ros, lag_rows,
+    paths.append(record(tmp_path / "hopper-lag-s0.mcap", encoder, lag_rows,
                         make_meta(algo="trpo_lag", epochs=15)))
     result = write_report(paths, tmp_path / "out")
     assert [(g.task, g.algo, g.seeds) for g in result.groups] == [
@@ -316,12 +321,12 @@ def test_multi_seed_groups(tmp_path: Path, ros) -> None:
     assert (tmp_path / "two.png").read_bytes()[:8] == PNG_SIGNATURE
 
 
-def test_group_runs_and_repeated_stems(tmp_path: Path, ros) -> None:
+def test_group_runs_and_repeated_stems(tmp_path: Path, encoder) -> None:
     rows = make_rows(ESPO_MODES[:4])
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    p1 = record(tmp_path / "a" / "run.mcap", ros, rows, make_meta(seed=0))
-    p2 = record(tmp_path / "b" / "run.mcap", ros, rows, make_meta(seed=1))
+    p1 = record(tmp_path / "a" / "run.mcap", encoder, rows, make_meta(seed=0))
+    p2 = record(tmp_path / "b" / "run.mcap", encoder, rows, make_meta(seed=1))
     result = write_report([p1, p2], tmp_path / "out")
     assert (tmp_path / "out" / "run" / "progress.csv").is_file()
     assert (tmp_path / "out" / "run-2" / "progress.csv").is_file()
@@ -338,3 +343,50 @@ def test_report_writes_into_fresh_dir(espo_run, tmp_path: Path) -> None:
     shutil.rmtree(out)
     with pytest.raises(ValueError, match="at least one"):
         write_report([], out)
+
+
+# --- found by type, columns from the messages --------------------------------------------------
+
+def test_stats_found_by_type_in_any_namespace(tmp_path: Path, encoder) -> None:
+    rows = make_rows(ESPO_MODES[:3])
+    run = load_run(record(tmp_path / "ns.mcap", encoder, rows, make_meta(),
+                          stats_topics=("/robot7/learner/stats",)))
+    assert run.stats_topic == "/robot7/learner/stats" and len(run.rows) == 3
+
+
+def test_several_stats_topics_is_a_clear_error(tmp_path: Path, encoder) -> None:
+    path = record(tmp_path / "two.mcap", encoder, make_rows(ESPO_MODES[:2]), make_meta(),
+                  stats_topics=("/a/learner/stats", "/b/learner/stats"))
+    with pytest.raises(ValueError, match="2 topics carry espo_msgs/msg/UpdateStats") as err:
+        load_run(path)
+    for text in ("/a/learner/stats, /b/learner/stats", str(path), "topic="):
+        assert text in str(err.value)
+    assert load_run(path, topic="/b/learner/stats").stats_topic == "/b/learner/stats"
+    with pytest.raises(ValueError, match="no espo_msgs/msg/UpdateStats messages on /c"):
+        load_run(path, topic="/c")
+
+
+def test_columns_come_from_the_messages(tmp_path: Path, encoder) -> None:
+    """A metric the trainer adds later gets a column (empty before); a publisher whose keys
+    lack the typed fields still gives them, from the fields."""
+    rows = make_rows(ESPO_MODES[:3])
+    rows[2]["Loss/NewPart"] = 0.5
+    path = tmp_path / "cols.mcap"
+    with RunRecorder(path, metadata={"espo_run": make_meta()}) as rec:
+        sid = rec.add_channel(STATS_TOPIC, UPDATE_STATS_TYPE, qos_profile_yaml())
+        for i, row in enumerate(rows):
+            rec.write(sid, encoder.encode(UPDATE_STATS_TYPE, stats_fields(row)), i + 1, i + 1)
+        bare = {"epoch": 3, "mode": "cost", "ep_ret": 7.5, "topped_up": True,
+                "keys": ["Custom/Thing"], "values": [2.0]}
+        rec.write(sid, encoder.encode(UPDATE_STATS_TYPE, bare), 10, 10)
+    run = load_run(path)
+    assert run.columns == report_columns(rows[0]) + ["Loss/NewPart", "Custom/Thing"]
+    last = run.rows[3]
+    assert last["Train/Epoch"] == 3 and last["Metrics/EpRet"] == 7.5
+    assert last["ESPO/ToppedUp"] is True and last["ESPO/Mode"] == "cost"
+    write_report([path], tmp_path / "out")
+    with (tmp_path / "out" / "cols" / "progress.csv").open(newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [r["Loss/NewPart"] for r in table] == ["", "", "0.5", ""]
+    assert table[3]["Custom/Thing"] == "2.0" and table[3]["Loss/Loss_pi"] == ""
+

@@ -10,11 +10,14 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.record.reader import inspect, iter_messages
+
+pytestmark = pytest.mark.ros  # ROS-mode runs, replay, a killed recorder
 
 TRAIN = ["--epochs", "3", "--steps-per-epoch", "800", "--num-envs", "4",
          "--set", "critic_iters=2"]
@@ -81,6 +84,46 @@ def test_ros_and_inprocess_records_hold_the_same_data(recorded_runs):
 
     for topic in ("/espo/sim/transitions", "/espo/learner/command"):
         assert [payload(m) for m in ros[topic]] == [payload(m) for m in local[topic]], topic
+
+
+def test_inprocess_record_has_the_bytes_and_channels_of_a_ros_record(recorded_runs):
+    """The in-process record is encoded without ROS (rosbags): it has the bytes Fast DDS
+    delivered to the ROS-mode recorder and each channel's schema, QoS and type hash.
+
+    Byte for byte but alignment padding, which CDR leaves unspecified: Fast DDS reuses its
+    payload buffers without clearing them, so a ROS record's padding may hold stale bytes
+    where ours are zero; everything else, stamps (sim time) included, is identical."""
+    def raw(path: Path, topic: str) -> list[bytes]:
+        return [data for *_, data in iter_messages(path, [topic])]
+
+    ros, local = recorded_runs["ros"], recorded_runs["inprocess"]
+    for topic in ("/espo/learner/command", "/espo/sim/transitions"):
+        theirs, ours = raw(ros, topic), raw(local, topic)
+        assert len(theirs) == len(ours) == 360, topic
+        for a, b in zip(theirs, ours):
+            assert len(a) == len(b) and all(b[i] == 0 for i in range(len(a)) if a[i] != b[i])
+    stamps = {mode: [(m.header.stamp.sec, m.header.stamp.nanosec)
+                     for m in decoded(path)["/espo/sim/transitions"]]
+              for mode, path in recorded_runs.items()}
+    assert stamps["ros"] == stamps["inprocess"]
+
+    def channels(path: Path) -> dict[str, tuple]:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        out = {}
+        for c in summary.channels.values():
+            qos = yaml.safe_load(c.metadata["offered_qos_profiles"])[0]
+            out[c.topic] = (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].data,
+                            c.message_encoding, c.metadata["topic_type_hash"],
+                            qos["reliability"], qos["durability"])
+        return out
+
+    # QoS: the policies a player and a late subscriber depend on. The ROS recorder writes what
+    # discovery reports of the publishers (history "unknown", depth 0), ours the contract's.
+    ros_channels, local_channels = channels(ros), channels(local)
+    assert set(local_channels) <= set(ros_channels)
+    for topic, channel in local_channels.items():
+        assert channel == ros_channels[topic], topic
 
 
 def test_recorder_report_says_nothing_was_lost(recorded_runs):

@@ -58,6 +58,15 @@ def run_metadata(cfg: TrainConfig, transport: str, command_line: list[str] | Non
     }
 
 
+def omnisafe_config(settings: dict) -> dict:
+    """config.json as OmniSafe's plotter reads it (exp_name, algo, algo_cfgs.steps_per_epoch)
+    next to every espo setting. Its plotter puts epoch * steps_per_epoch on the x axis, which
+    ignores ESPO's varying sample counts: plot against TotalEnvSteps for those."""
+    return {**settings, "exp_name": f"{settings.get('algo')}-{settings.get('task')}",
+            "env_id": settings.get("task"),
+            "algo_cfgs": {"steps_per_epoch": settings.get("steps_per_epoch")}}
+
+
 class GapTracker:
     """Counts messages per topic and gaps in their sequence numbers (step index, epoch)."""
 

@@ -152,6 +152,10 @@ class McapInfo:
         """``end_ns - start_ns``."""
         return self.end_ns - self.start_ns
 
+    def topics_of_type(self, type_name: str) -> list[str]:
+        """The topics whose messages are ``type_name`` (``pkg/msg/Type``), sorted."""
+        return sorted(t for t, ti in self.topics.items() if ti.type_name == type_name)
+
 
 def _topics_from(
     channels: Mapping[int, Channel], schemas: Mapping[int, Schema], counts: Mapping[int, int],
@@ -336,5 +340,4 @@ def topics_of_type(path: str | os.PathLike[str], type_name: str) -> list[str]:
 
     Readers find the learner's topics by type, not by a namespace fixed in advance.
     """
-    info = inspect(path)
-    return sorted(t for t, ti in info.topics.items() if ti.type_name == type_name)
+    return inspect(path).topics_of_type(type_name)

@@ -1,41 +1,58 @@
-"""Conversion between the library's arrays and espo_msgs messages.
+"""Conversion between the library's arrays and espo_msgs messages (the nodes' side).
 
-float64[] fields are filled from array.array buffers: the generated setters accept those
-without a per-element check, which keeps conversion off the per-step critical path.
+The field values come from the ROS-free builders of :mod:`espo_ros.record.fields`, the same
+ones the in-process recorder encodes, so both modes fill a message alike. float64[] (and
+uint32[], uint8[]) values are array.array buffers: the generated setters accept those without
+a per-element check, which keeps conversion off the per-step critical path.
 """
 
 from __future__ import annotations
 
-import array
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 import numpy as np
-from espo_msgs.msg import CommandBatch, EnvSpec, PolicyCheckpoint, StepBatch, UpdateStats
+from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch, UpdateStats
 
-from espo_ros.envs.vector_env import VectorStep
+from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
+from espo_ros.record.fields import (  # noqa: F401 - f64 is the nodes' helper too
+    command_fields,
+    f64,
+    spec_fields,
+    stats_fields,
+    step_fields,
+)
+
+M = TypeVar("M")
 
 
-def f64(values: np.ndarray) -> array.array:
-    out = array.array("d")
-    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
-    return out
+_NESTED: dict[type, dict[str, type]] = {}
+
+
+def _nested(cls: type) -> dict[str, type]:
+    """Field name -> message class, for the fields of ``cls`` that are messages (header)."""
+    default = cls()
+    return {name: type(getattr(default, name)) for name in cls.get_fields_and_field_types()
+            if hasattr(getattr(default, name), "get_fields_and_field_types")}
+
+
+def to_msg(cls: type[M], fields: Mapping[str, Any]) -> M:
+    """The rclpy message ``cls`` of ``fields`` (espo_ros.record.fields values).
+
+    Built by the generated constructor in one call: its per-field setters take the builders'
+    array.array buffers and lists without a per-element check. Nested dicts become messages.
+    """
+    nested = _NESTED.get(cls)
+    if nested is None:
+        nested = _NESTED[cls] = _nested(cls)
+    if nested and not nested.keys().isdisjoint(fields):
+        fields = {name: to_msg(nested[name], value) if type(value) is dict else value
+                  for name, value in fields.items()}
+    return cls(**fields)
 
 
 def step_to_msg(step: VectorStep, step_index: int, sim_id: str) -> StepBatch:
-    msg = StepBatch()
-    msg.sim_id = sim_id
-    msg.step_index = step_index
-    msg.num_envs, msg.obs_dim = step.observations.shape
-    msg.observations = f64(step.observations)
-    msg.rewards = f64(step.rewards)
-    msg.costs = f64(step.costs)
-    msg.terminated = step.terminated.tolist()
-    msg.truncated = step.truncated.tolist()
-    ids = sorted(step.final_observations)
-    msg.final_env_ids = array.array("I", ids)
-    if ids:
-        msg.final_observations = f64(np.stack([step.final_observations[i] for i in ids]))
-    msg.clipped_actions = step.clipped_actions
-    return msg
+    return to_msg(StepBatch, step_fields(step, step_index, sim_id))
 
 
 def msg_to_step(msg: StepBatch) -> VectorStep:
@@ -55,12 +72,12 @@ def msg_to_step(msg: StepBatch) -> VectorStep:
 
 
 def command_msg(actions: np.ndarray, step_index: int) -> CommandBatch:
-    msg = CommandBatch()
-    msg.step_index = step_index
-    msg.num_envs, msg.act_dim = actions.shape
-    msg.actions = f64(actions)
-    return msg
+    return to_msg(CommandBatch, command_fields(actions, step_index))
 
+
+def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = None) -> EnvSpec:
+    """The latched EnvSpec of a sim's vector env."""
+    return to_msg(EnvSpec, spec_fields(env, seed, sim_id, stamp_ns))
 
 def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
                   act_dim: int) -> str | None:
@@ -89,30 +106,5 @@ def spec_to_dict(msg: EnvSpec) -> dict:
             "env_index_offset": msg.env_index_offset}
 
 
-def stats_msg(row: dict) -> UpdateStats:
-    msg = UpdateStats()
-    msg.epoch = int(row["Train/Epoch"])
-    msg.mode = str(row["ESPO/Mode"])
-    msg.conflict_cosine = float(row["ESPO/ConflictCosine"])
-    msg.samples_used = int(row["ESPO/SamplesUsed"])
-    msg.next_samples = int(row["ESPO/NextSamples"])
-    msg.topped_up = bool(row["ESPO/ToppedUp"])
-    msg.ep_ret = float(row["Metrics/EpRet"])
-    msg.ep_cost = float(row["Metrics/EpCost"])
-    msg.ep_len = float(row["Metrics/EpLen"])
-    msg.kl = float(row["Train/KL"])
-    msg.total_env_steps = int(row["TotalEnvSteps"])
-    numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
-    msg.keys = [k for k, _ in numeric]
-    msg.values = [float(v) for _, v in numeric]
-    return msg
-
-
-def policy_msg(trainer) -> PolicyCheckpoint:
-    """The latched policy message: safetensors of policy + normaliser, config in metadata."""
-    from espo_ros.algo.checkpoint import FORMAT, encode_checkpoint  # torch: learner side only
-
-    meta = {"config": trainer.cfg.to_dict(), "epoch": trainer.epoch,
-            "total_steps": trainer.total_steps}
-    return PolicyCheckpoint(epoch=trainer.epoch, format=FORMAT,
-                            data=encode_checkpoint(trainer.policy_tensors(), meta))
+def stats_msg(row: Mapping[str, Any]) -> UpdateStats:
+    return to_msg(UpdateStats, stats_fields(row))

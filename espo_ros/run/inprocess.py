@@ -1,23 +1,25 @@
 """``espo train --inprocess``: the trainer with envs in this process, recorded like a ROS run.
 
-The MCAP record holds the same topics and messages as in ROS mode.
-
-No DDS is involved: the messages are built with the same converters as the nodes and
-serialised by rclpy's CDR serialiser, so the files are byte-compatible with ROS-mode ones.
+The MCAP record holds the same topics, schemas, QoS, type hashes and message bytes as a ROS-mode
+record: the field values come from the builders the nodes use (:mod:`espo_ros.record.fields`)
+and are CDR-encoded by rosbags (:class:`espo_ros.record.cdr.CdrEncoder`), exactly as Fast DDS
+puts them on the wire. No rclpy, no espo_msgs, no DDS. As in ROS mode, steps and the spec are
+stamped with sim time (dt per vector step, across resets) and each step has its ``/clock``.
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from espo_msgs.msg import EnvSpec
-from rclpy.serialization import serialize_message
 
+from espo_ros.algo.state import FORMAT, policy_payload
 from espo_ros.algo.trainer import Metrics, Trainer
 from espo_ros.config import TrainConfig
 from espo_ros.contract import (
+    CLOCK,
     DEFAULT_NAMESPACE,
     LEARNER_COMMAND,
     LEARNER_POLICY,
@@ -26,18 +28,31 @@ from espo_ros.contract import (
     RUN_METADATA,
     SIM_SPEC,
     SIM_TRANSITIONS,
+    Topic,
     in_namespace,
     run_topics,
 )
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
+from espo_ros.record.cdr import CdrEncoder
+from espo_ros.record.fields import (
+    clock_fields,
+    command_fields,
+    policy_fields,
+    spec_fields,
+    stats_fields,
+    step_fields,
+)
 from espo_ros.record.metadata import run_metadata
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
-from espo_ros.ros.convert import command_msg, f64, policy_msg, stats_msg, step_to_msg
 from espo_ros.run.folder import RunFolder, new_recording_path, print_run_summary, run_folder_for
 from espo_ros.run.session import run_training
 
 NAMESPACE = DEFAULT_NAMESPACE
+SIM_ID = in_namespace(NAMESPACE, "sim_node")
+"""The sim_id a ROS-mode run's single sim node has."""
+FLUSH_PERIOD_S = 1.0
+"""Same flush period as the recorder node."""
 
 
 class RecordingVectorEnv:
@@ -50,19 +65,23 @@ class RecordingVectorEnv:
         self.action_low, self.action_high = env.action_low, env.action_high
         self.max_episode_steps = env.max_episode_steps
         self.step_index = 0
-        self.sim_id = f"{NAMESPACE}/sim_node"
+        self.sim_id = SIM_ID
+        self.sim_time_ns = 0  # advances by dt per vector step, across resets (as the sim node)
+        self._dt_ns = round(env.dt * 1e9)
 
     def reset(self, seed: int) -> np.ndarray:
         obs = self.env.reset(seed)
-        self.recorder.write_spec(self.env, seed)
+        self.recorder.write(SIM_SPEC, spec_fields(self.env, seed, self.sim_id, self.sim_time_ns))
         return obs
 
     def step(self, actions: np.ndarray) -> VectorStep:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
-        self.recorder.write(LEARNER_COMMAND, command_msg(actions, self.step_index))
+        self.recorder.write(LEARNER_COMMAND, command_fields(actions, self.step_index))
         step = self.env.step(actions)
-        msg = step_to_msg(step, self.step_index, self.sim_id)
-        self.recorder.write(SIM_TRANSITIONS, msg)
+        self.sim_time_ns += self._dt_ns
+        self.recorder.write(SIM_TRANSITIONS, step_fields(step, self.step_index, self.sim_id,
+                                                         self.sim_time_ns))
+        self.recorder.write(CLOCK, clock_fields(self.sim_time_ns))
         self.step_index += 1
         return step
 
@@ -71,52 +90,51 @@ class RecordingVectorEnv:
 
 
 class InprocessRecorder:
-    """Owns the RunRecorder of an in-process run (a context manager: always finished)."""
+    """Owns the RunRecorder of an in-process run (a context manager: always finished).
 
-    def __init__(self, path: Path, cfg: TrainConfig, metadata: dict[str, str]):
+    Channels are registered on their first message, with the contract's QoS and type hash.
+    """
+
+    def __init__(self, path: Path, metadata: dict[str, str]):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.encoder = CdrEncoder()
+        self.topics: dict[str, Topic] = {t.name: t for t in run_topics([NAMESPACE])}
+        self.channels: dict[str, int] = {}
         self.writer = RunRecorder(self.path, metadata={RUN_METADATA: metadata})
-        self.channels = {}
-        for topic in run_topics([NAMESPACE]):
-            self.channels[topic.name] = (topic, None)
         self._last_flush = time.monotonic()
 
-    def _channel(self, name: str) -> int:
-        topic, cid = self.channels[name]
+    def _channel(self, topic: Topic) -> int:
+        cid = self.channels.get(topic.name)
         if cid is None:
             cid = self.writer.add_channel(topic.name, topic.type_name,
-                                          qos_profiles_yaml([topic.qos]))
-            self.channels[name] = (topic, cid)
+                                          qos_profiles_yaml([topic.qos]),
+                                          self.encoder.type_hash(topic.type_name))
+            self.channels[topic.name] = cid
         return cid
 
-    def write(self, relative: str, msg) -> None:
-        name = in_namespace(NAMESPACE, relative)
+    def write(self, relative: str, fields: dict[str, Any]) -> None:
+        """Encode ``fields`` as the message type of topic ``relative`` and append it."""
+        topic = self.topics[in_namespace(NAMESPACE, relative)]
+        data = self.encoder.encode(topic.type_name, fields)
         now = time.time_ns()
-        self.writer.write(self._channel(name), serialize_message(msg), now, now)
-        if time.monotonic() - self._last_flush > 1.0:  # same flush period as the node
+        self.writer.write(self._channel(topic), data, now, now)
+        if time.monotonic() - self._last_flush > FLUSH_PERIOD_S:
             self.writer.flush()
             self._last_flush = time.monotonic()
 
-    def write_spec(self, env: SafeVectorEnv, seed: int) -> None:
-        msg = EnvSpec(task=env.task, sim_id=f"{NAMESPACE}/sim_node", num_envs=env.num_envs,
-                      obs_dim=env.obs_dim, act_dim=env.act_dim, dt=env.dt,
-                      max_episode_steps=env.max_episode_steps,
-                      cost_limit_hint=env.spec.default_cost_limit, seed=seed,
-                      env_index_offset=env.env_index_offset,
-                      cost_description=env.spec.cost_description)
-        msg.action_low, msg.action_high = f64(env.action_low), f64(env.action_high)
-        self.write(SIM_SPEC, msg)
-
     def write_update(self, row: Metrics, trainer: Trainer) -> None:
-        self.write(LEARNER_STATS, stats_msg(row))
-        self.write(LEARNER_POLICY, policy_msg(trainer))
+        """The update's stats and the latched policy (stamped with wall time, as the
+        learner node does); fsync'd, so a crash keeps every finished update."""
+        self.write(LEARNER_STATS, stats_fields(row))
+        self.write(LEARNER_POLICY, policy_fields(trainer.epoch, FORMAT, policy_payload(trainer),
+                                                 time.time_ns()))
         self.writer.flush_and_fsync()
 
     def __enter__(self) -> InprocessRecorder:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.finish()
 
     def finish(self) -> None:
@@ -143,7 +161,7 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
     else:
         mcap = new_recording_path(path)
         print(f"espo: recording to {mcap}", flush=True)
-        with InprocessRecorder(mcap, cfg, run_metadata(cfg, "inprocess")) as recorder:
+        with InprocessRecorder(mcap, run_metadata(cfg, "inprocess")) as recorder:
             recorded_env = RecordingVectorEnv(env, recorder)
             trainer = Trainer(cfg, recorded_env)
             try:

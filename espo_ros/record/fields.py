@@ -1,0 +1,134 @@
+"""The messages of a run as plain field values: the one place that fills message fields.
+
+ROS-free. The in-process recorder encodes these values with :class:`espo_ros.record.cdr.
+CdrEncoder` (rosbags); ``espo_ros.ros.convert`` sets the same values on rclpy messages for the
+nodes. Keys are the .msg field names of ``msg_schemas/msg/``; values are held the way a ROS 2
+Python message holds them, so the nodes' setters take them with no per-element check:
+
+- scalars: ``int``, ``float``, ``bool``, ``str``;
+- ``float64[]`` / ``uint32[]`` / ``uint8[]``: ``array.array`` of typecode ``d`` / ``I`` / ``B``
+  (a 1-D numpy array of that dtype is accepted too);
+- ``bool[]`` and ``string[]``: lists;
+- a nested message (``header``, ``stamp``): a dict of its own fields.
+
+A field left out keeps the message's default (zero, empty), as a fresh rclpy message has it:
+``header`` is only filled when a stamp is given.
+"""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # annotations only: the record needs no task or simulator
+    from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
+
+Fields = dict[str, Any]
+
+# UpdateStats' typed fields and the metric each one carries (the metrics row's names).
+STATS_FIELD_METRICS: dict[str, str] = {
+    "epoch": "Train/Epoch", "conflict_cosine": "ESPO/ConflictCosine",
+    "samples_used": "ESPO/SamplesUsed", "next_samples": "ESPO/NextSamples",
+    "topped_up": "ESPO/ToppedUp", "ep_ret": "Metrics/EpRet", "ep_cost": "Metrics/EpCost",
+    "ep_len": "Metrics/EpLen", "kl": "Train/KL", "total_env_steps": "TotalEnvSteps",
+}
+_STATS_FIELD_TYPES: dict[str, type] = {
+    "epoch": int, "conflict_cosine": float, "samples_used": int, "next_samples": int,
+    "topped_up": bool, "ep_ret": float, "ep_cost": float, "ep_len": float, "kl": float,
+    "total_env_steps": int,
+}
+MODE_METRIC = "ESPO/Mode"
+"""The string metric carried by UpdateStats.mode (keys/values hold only numbers)."""
+SAMPLE_TIMING_METRIC = "ESPO/SampleTiming"
+"""The string metric a record keeps once, in the ``espo_run`` metadata (sample_timing)."""
+
+_NS = 1_000_000_000
+
+
+def time_fields(stamp_ns: int) -> dict[str, int]:
+    """builtin_interfaces/Time of ``stamp_ns`` (integer nanoseconds >= 0)."""
+    sec, nanosec = divmod(int(stamp_ns), _NS)
+    return {"sec": sec, "nanosec": nanosec}
+
+
+def _stamped(fields: Fields, stamp_ns: int | None) -> Fields:
+    if stamp_ns is not None:
+        fields["header"] = {"stamp": time_fields(stamp_ns)}
+    return fields
+
+
+def f64(values: Any) -> array.array:
+    """float64[] values: ``values`` flattened (C order) into an ``array.array('d')``."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
+def step_fields(step: VectorStep, step_index: int, sim_id: str,
+                stamp_ns: int | None = None) -> Fields:
+    """StepBatch: one vector step of all envs of a sim (final observations sorted by env)."""
+    num_envs, obs_dim = step.observations.shape
+    ids = sorted(step.final_observations)
+    finals = array.array("d")
+    for i in ids:  # appended one by one: cheaper than np.stack for the few that reset
+        finals.frombytes(np.ascontiguousarray(step.final_observations[i],
+                                              dtype=np.float64).tobytes())
+    fields = {
+        "sim_id": sim_id, "step_index": int(step_index), "num_envs": num_envs,
+        "obs_dim": obs_dim, "observations": f64(step.observations),
+        "rewards": f64(step.rewards), "costs": f64(step.costs),
+        "terminated": step.terminated.tolist(), "truncated": step.truncated.tolist(),
+        "final_env_ids": array.array("I", ids), "final_observations": finals,
+        "clipped_actions": int(step.clipped_actions),
+    }
+    return fields if stamp_ns is None else _stamped(fields, stamp_ns)
+
+
+def command_fields(actions: np.ndarray, step_index: int,
+                   stamp_ns: int | None = None) -> Fields:
+    """CommandBatch: the actions (num_envs x act_dim) for step ``step_index``."""
+    num_envs, act_dim = actions.shape
+    fields = {"step_index": int(step_index), "num_envs": num_envs, "act_dim": act_dim,
+              "actions": f64(actions)}
+    return fields if stamp_ns is None else _stamped(fields, stamp_ns)
+
+
+def spec_fields(env: SafeVectorEnv, seed: int, sim_id: str,
+                stamp_ns: int | None = None) -> Fields:
+    """EnvSpec: what a sim's vector env is (sizes, bounds, dt, episode length, cost)."""
+    return _stamped({
+        "task": env.task, "sim_id": sim_id, "num_envs": int(env.num_envs),
+        "obs_dim": int(env.obs_dim), "act_dim": int(env.act_dim),
+        "action_low": f64(env.action_low), "action_high": f64(env.action_high),
+        "dt": float(env.dt), "max_episode_steps": int(env.max_episode_steps),
+        "cost_limit_hint": float(env.spec.default_cost_limit), "seed": int(seed),
+        "env_index_offset": int(env.env_index_offset),
+        "cost_description": env.spec.cost_description,
+    }, stamp_ns)
+
+
+def stats_fields(row: Mapping[str, Any], stamp_ns: int | None = None) -> Fields:
+    """UpdateStats of one metrics row: the typed fields, mode, and every numeric metric in
+    ``keys``/``values`` in the row's order (string metrics are not repeated there)."""
+    fields: Fields = {name: _STATS_FIELD_TYPES[name](row[metric])
+                      for name, metric in STATS_FIELD_METRICS.items()}
+    fields["mode"] = str(row[MODE_METRIC])
+    numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
+    fields["keys"] = [k for k, _ in numeric]
+    fields["values"] = array.array("d", [float(v) for _, v in numeric])
+    return _stamped(fields, stamp_ns)
+
+
+def policy_fields(epoch: int, format_name: str, data: bytes,
+                  stamp_ns: int | None = None) -> Fields:
+    """PolicyCheckpoint: ``data`` (the payload bytes, e.g. safetensors) in ``format_name``."""
+    return _stamped({"epoch": int(epoch), "format": format_name,
+                     "data": array.array("B", data)}, stamp_ns)
+
+
+def clock_fields(stamp_ns: int) -> Fields:
+    """rosgraph_msgs/Clock at ``stamp_ns``."""
+    return {"clock": time_fields(stamp_ns)}

@@ -1,0 +1,381 @@
+"""A run's record as data: its metrics rows, its summary, groups of runs, plain-text tables.
+
+ROS-free and without matplotlib (``espo info`` needs only this). The learner's stats topic is
+found by its type (``espo_msgs/msg/UpdateStats``), in whatever namespace the learner ran, and
+decoded from the CDR bytes with ``mcap_ros2`` using the ``ros2msg`` schema stored in the file.
+A row's columns are the message's own ``keys`` in their order, then its typed fields that
+``keys`` lacks, then the string metrics (``ESPO/Mode`` from the message, ``ESPO/SampleTiming``
+from the ``espo_run`` metadata): no list of metrics is kept here.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from espo_ros.contract import (
+    DEFAULT_NAMESPACE,
+    LEARNER_STATS,
+    MODES,
+    RUN_METADATA,
+    UPDATE_STATS_TYPE,
+    in_namespace,
+)
+from espo_ros.record.fields import MODE_METRIC, SAMPLE_TIMING_METRIC, STATS_FIELD_METRICS
+from espo_ros.record.reader import McapInfo, inspect
+
+STATS_TYPE = UPDATE_STATS_TYPE
+STATS_TOPIC = in_namespace(DEFAULT_NAMESPACE, LEARNER_STATS)
+"""Where a learner in the default namespace publishes its stats (found by type, not name)."""
+# Formatting hints: values arrive as float64 in UpdateStats.values; these columns are
+# written back as the bools and counts the trainer reported (progress.csv: True, 3).
+BOOL_KEYS = frozenset({
+    "Train/LineSearchAccepted", "ESPO/SoftRegion", "ESPO/Conflict", "ESPO/ToppedUp"})
+INT_KEYS = frozenset({
+    "Train/Epoch", "TotalEnvSteps", "Metrics/EpisodesFinished", "Train/ClippedActions",
+    "ESPO/SamplesUsed", "ESPO/NextSamples"})
+FINAL_FRACTION = 0.1
+"""Share of the last updates whose mean is the "final" EpRet/EpCost."""
+
+Row = dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class RunData:
+    """One recorded run: its ``espo_run`` metadata and one metrics row per update."""
+
+    path: Path
+    """The .mcap file."""
+    meta: dict[str, str]
+    """The ``espo_run`` record (empty when the file has none)."""
+    rows: list[Row]
+    """Per update, metric name -> value (bools, ints, floats; ESPO/Mode a string)."""
+    stats_topic: str = field(default="")
+    """The UpdateStats topic the rows came from."""
+
+    @property
+    def name(self) -> str:
+        """The file's stem."""
+        return self.path.stem
+
+    @property
+    def task(self) -> str:
+        return self.meta.get("task", "") or "unknown-task"
+
+    @property
+    def algo(self) -> str:
+        return self.meta.get("algo", "") or "unknown-algo"
+
+    @property
+    def seed(self) -> str:
+        return self.meta.get("seed", "")
+
+    @property
+    def columns(self) -> list[str]:
+        """Every metric of the rows, in the order they first appear (progress.csv's header)."""
+        return list(dict.fromkeys(key for row in self.rows for key in row))
+
+    @property
+    def cost_limit(self) -> float:
+        """From the metadata, else the last row's Metrics/CostLimit, else NaN."""
+        text = self.meta.get("cost_limit", "")
+        if text:
+            try:
+                return float(text)
+            except ValueError:
+                pass
+        return float(self.rows[-1].get("Metrics/CostLimit", math.nan)) if self.rows else math.nan
+
+    @property
+    def label(self) -> str:
+        seed = f" s{self.seed}" if self.seed else ""
+        return f"{self.task} {self.algo}{seed}"
+
+    def column(self, key: str) -> np.ndarray:
+        """One metric over all updates as float64 (NaN where absent)."""
+        return np.array([_as_float(r.get(key, math.nan)) for r in self.rows], dtype=np.float64)
+
+
+def _as_float(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _recover_hint(path: Path) -> str:
+    return (f"if the run crashed or is still being written, repair a copy with "
+            f"`espo recover {path} -o FIXED.mcap` (espo_ros.record.reader.recover) and load that")
+
+
+def stats_topic(path: Path, info: McapInfo, topic: str | None = None) -> str:
+    """The one topic of ``info`` with UpdateStats messages (``topic`` if given); else raise."""
+    found = ", ".join(sorted(info.topics)) or "none"
+    if topic is not None:
+        got = info.topics.get(topic)
+        if got is None or got.type_name != STATS_TYPE or got.message_count == 0:
+            raise ValueError(f"{path}: no {STATS_TYPE} messages on {topic} "
+                             f"(topics in the file: {found})")
+        return topic
+    candidates = [t for t in info.topics_of_type(STATS_TYPE) if info.topics[t].message_count]
+    if not candidates:
+        raise ValueError(
+            f"{path}: no {STATS_TYPE} messages on any topic (a learner publishes them on "
+            f"<namespace>/{LEARNER_STATS}, {STATS_TOPIC} by default; topics in the file: "
+            f"{found}); was the learner's stats topic recorded? For a file cut short, "
+            + _recover_hint(path))
+    if len(candidates) > 1:
+        raise ValueError(
+            f"{path}: {len(candidates)} topics carry {STATS_TYPE} messages "
+            f"({', '.join(candidates)}); a run record holds one learner's stats: "
+            "load one of them with load_run(path, topic=...)")
+    return candidates[0]
+
+
+def _check_recording(path: Path, topic: str | None) -> tuple[str, dict[str, str]]:
+    """(stats topic, espo_run) of a finished MCAP file; ValueError with the fix otherwise."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such recording")
+    info = inspect(path)
+    if not info.complete:
+        raise ValueError(
+            f"{path}: not a finished MCAP recording ({info.error or 'no summary'}); "
+            + _recover_hint(path))
+    return stats_topic(path, info, topic), dict(info.metadata.get(RUN_METADATA, {}))
+
+
+def _coerce(key: str, value: float) -> bool | int | float:
+    if key in BOOL_KEYS:
+        return bool(value)
+    if key in INT_KEYS and math.isfinite(value):
+        return int(value)
+    return float(value)
+
+
+def row_from_msg(msg: Any, meta: Mapping[str, str]) -> Row:
+    """A metrics row from a decoded UpdateStats: ``keys`` in order, then the typed fields
+    ``keys`` lacks, then ESPO/Mode and ESPO/SampleTiming (from ``meta``)."""
+    row: Row = {key: _coerce(key, float(value)) for key, value in zip(msg.keys, msg.values)}
+    for name, metric in STATS_FIELD_METRICS.items():
+        if metric not in row:
+            row[metric] = _coerce(metric, float(getattr(msg, name)))
+    row[MODE_METRIC] = str(msg.mode)
+    row[SAMPLE_TIMING_METRIC] = meta.get("sample_timing", "")
+    return row
+
+
+def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
+    """Read one recording's ``espo_run`` metadata and its stats rows (in log-time order).
+
+    Args:
+        path: the .mcap file.
+        topic: the UpdateStats topic to read; by default the only one the file has.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is unfinished or damaged (repair it with ``espo recover``), has
+            no UpdateStats messages, or has several stats topics; the message names the file
+            and what is missing.
+    """
+    path = Path(path)
+    topic, meta = _check_recording(path, topic)
+    rows: list[Row] = []
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=[topic], log_time_order=True):
+            rows.append(row_from_msg(msg, meta))
+    return RunData(path=path, meta=meta, rows=rows, stats_topic=topic)
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary and groups
+# ---------------------------------------------------------------------------------------------
+
+def final_mean(values: np.ndarray, fraction: float = FINAL_FRACTION) -> float:
+    """Mean (NaN ignored) of the last ``ceil(fraction * n)`` values, at least 1; NaN if none."""
+    if values.size == 0:
+        return math.nan
+    tail = values[-max(1, math.ceil(fraction * values.size)):]
+    finite = tail[np.isfinite(tail)]
+    return float(finite.mean()) if finite.size else math.nan
+
+
+def _mode_counts(run: RunData) -> dict[str, int]:
+    counts = dict.fromkeys(MODES, 0)
+    for row in run.rows:
+        mode = str(row.get(MODE_METRIC, ""))
+        counts[mode] = counts.get(mode, 0) + 1
+    return counts
+
+
+def _seed_value(text: str) -> int | str:
+    try:
+        return int(text)
+    except ValueError:
+        return text
+
+
+def summary(run: RunData) -> dict[str, Any]:
+    """The run at a glance.
+
+    Keys: run, path, task, algo, seed, transport, epochs_planned, epochs_done (updates
+    recorded), total_env_steps (last TotalEnvSteps), samples_used (sum of ESPO/SamplesUsed),
+    final_ep_ret, final_ep_cost (mean over the last 10% of updates, at least 1), cost_limit,
+    cost_ok (final EpCost <= limit), mode_counts (reward/soft/cost/lagrangian, and any other
+    mode seen), top_ups, wall_time_s (last Time/Total).
+    """
+    last = run.rows[-1] if run.rows else {}
+    final_cost = final_mean(run.column("Metrics/EpCost"))
+    limit = run.cost_limit
+    planned = run.meta.get("epochs", "")
+    return {
+        "run": run.name,
+        "path": str(run.path),
+        "task": run.task,
+        "algo": run.algo,
+        "seed": _seed_value(run.seed),
+        "transport": run.meta.get("transport", ""),
+        "epochs_planned": int(planned) if planned.isdigit() else None,
+        "epochs_done": len(run.rows),
+        "total_env_steps": int(last.get("TotalEnvSteps", 0)),
+        "samples_used": int(np.nansum(run.column("ESPO/SamplesUsed"))),
+        "final_ep_ret": final_mean(run.column("Metrics/EpRet")),
+        "final_ep_cost": final_cost,
+        "cost_limit": limit,
+        "cost_ok": bool(final_cost <= limit),  # False for NaN
+        "mode_counts": _mode_counts(run),
+        "top_ups": sum(1 for r in run.rows if r.get("ESPO/ToppedUp")),
+        "wall_time_s": _as_float(last.get("Time/Total", math.nan)),
+    }
+
+
+@dataclass(frozen=True)
+class RunGroup:
+    """Runs sharing (task, algo): seeds of one experiment."""
+
+    task: str
+    algo: str
+    runs: tuple[RunData, ...]
+
+    @property
+    def seeds(self) -> tuple[str, ...]:
+        return tuple(r.seed for r in self.runs)
+
+    @property
+    def label(self) -> str:
+        if len(self.runs) == 1:
+            return self.runs[0].label
+        return f"{self.task} {self.algo} ({len(self.runs)} seeds)"
+
+
+def group_runs(runs: Sequence[RunData]) -> list[RunGroup]:
+    """Group runs by (task, algo), in order of first appearance."""
+    groups: dict[tuple[str, str], list[RunData]] = {}
+    for run in runs:
+        groups.setdefault((run.task, run.algo), []).append(run)
+    return [RunGroup(task, algo, tuple(members)) for (task, algo), members in groups.items()]
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------------------------
+
+def _cell(value: Any, fmt: str | None) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if fmt is not None and isinstance(value, (int, float)):
+        return format(value, fmt)
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else format(value, ".4g")
+    return str(value)
+
+
+def format_table(
+    rows: Sequence[Mapping[str, Any]],
+    columns: Sequence[str],
+    formats: Mapping[str, str] | None = None,
+) -> str:
+    """Plain-text table: a header of ``columns``, a dashed rule, one line per row.
+
+    Cells are ``rows[i][column]`` (missing -> empty), formatted with ``formats[column]`` when
+    given (a ``format()`` spec for numbers), floats otherwise with ``.4g``, bools as yes/no.
+    Numbers are right-aligned, text left-aligned; columns are two spaces apart.
+    """
+    formats = formats or {}
+    cells = [[_cell(row.get(c), formats.get(c)) for c in columns] for row in rows]
+    widths = [max([len(c)] + [len(line[i]) for line in cells]) for i, c in enumerate(columns)]
+    numeric = [all(isinstance(row.get(c), (int, float)) and not isinstance(row.get(c), bool)
+                   for row in rows if row.get(c) is not None) for c in columns]
+
+    def line(values: Sequence[str]) -> str:
+        parts = [v.rjust(w) if num else v.ljust(w)
+                 for v, w, num in zip(values, widths, numeric)]
+        return "  ".join(parts).rstrip()
+
+    out = [line(list(columns)), line(["-" * w for w in widths])]
+    out += [line(values) for values in cells]
+    return "\n".join(out) + "\n"
+
+
+_UPDATE_COLUMNS = ("epoch", "samples", "total", "EpRet", "EpCost", "mode", "cos", "topped-up")
+_UPDATE_FORMATS = {"EpRet": ".2f", "EpCost": ".2f", "cos": "+.3f"}
+
+
+def updates_table(run: RunData) -> str:
+    """Per-update table: epoch, samples, total, EpRet, EpCost, mode, cos, topped-up."""
+    rows = [{"epoch": r["Train/Epoch"], "samples": r["ESPO/SamplesUsed"],
+             "total": r["TotalEnvSteps"], "EpRet": r["Metrics/EpRet"],
+             "EpCost": r["Metrics/EpCost"], "mode": r[MODE_METRIC],
+             "cos": r["ESPO/ConflictCosine"], "topped-up": "+" if r["ESPO/ToppedUp"] else ""}
+            for r in run.rows]
+    return format_table(rows, _UPDATE_COLUMNS, _UPDATE_FORMATS)
+
+
+_SUMMARY_COLUMNS = ("run", "task", "algo", "seed", "epochs", "steps", "EpRet", "EpCost",
+                    "limit", "ok", "reward", "soft", "cost", "lagr", "top-ups", "wall[s]")
+_SUMMARY_FORMATS = {"EpRet": ".2f", "EpCost": ".2f", "limit": "g", "wall[s]": ".1f"}
+
+
+def summary_table(summaries: Sequence[Mapping[str, Any]]) -> str:
+    """One line per run: the main numbers of :func:`summary`."""
+    rows = [{"run": s["run"], "task": s["task"], "algo": s["algo"], "seed": s["seed"],
+             "epochs": s["epochs_done"], "steps": s["total_env_steps"],
+             "EpRet": s["final_ep_ret"], "EpCost": s["final_ep_cost"],
+             "limit": s["cost_limit"], "ok": s["cost_ok"],
+             "reward": s["mode_counts"]["reward"], "soft": s["mode_counts"]["soft"],
+             "cost": s["mode_counts"]["cost"], "lagr": s["mode_counts"]["lagrangian"],
+             "top-ups": s["top_ups"], "wall[s]": s["wall_time_s"]} for s in summaries]
+    return format_table(rows, _SUMMARY_COLUMNS, _SUMMARY_FORMATS)
+
+
+def _nan_stat(fn: Any, values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(fn(finite)) if finite.size else math.nan
+
+
+def groups_table(groups: Sequence[RunGroup]) -> str:
+    """Per (task, algo) group: its seeds and the mean/std over seeds of the final values."""
+    rows = []
+    for g in groups:
+        ret = np.array([final_mean(r.column("Metrics/EpRet")) for r in g.runs])
+        cost = np.array([final_mean(r.column("Metrics/EpCost")) for r in g.runs])
+        rows.append({"task": g.task, "algo": g.algo, "seeds": ",".join(g.seeds),
+                     "EpRet mean": _nan_stat(np.mean, ret), "EpRet std": _nan_stat(np.std, ret),
+                     "EpCost mean": _nan_stat(np.mean, cost),
+                     "EpCost std": _nan_stat(np.std, cost)})
+    columns = ("task", "algo", "seeds", "EpRet mean", "EpRet std", "EpCost mean", "EpCost std")
+    return format_table(rows, columns, dict.fromkeys(columns[3:], ".2f"))
