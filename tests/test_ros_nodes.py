@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 from conftest import node_executable
 
+pytestmark = pytest.mark.ros  # every test starts nodes or talks over DDS
+
 SMALL = ["-p", "steps_per_epoch:=800", "-p", "critic_iters:=2"]
 
 
