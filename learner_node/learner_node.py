@@ -11,11 +11,13 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 import rclpy
 from espo_msgs.msg import PolicyCheckpoint, UpdateStats
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -107,8 +109,6 @@ class LearnerNode(Node):
 
     def flush_publishers(self, timeout: float = 5.0) -> None:
         """Waits (bounded) until subscribers such as the recorder have the last messages."""
-        from rclpy.duration import Duration
-
         if not self.context.ok():
             return
         try:
@@ -120,8 +120,6 @@ class LearnerNode(Node):
 
 def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -> None:
     """Bounded wait until another subscriber (the recorder) matches every run topic."""
-    import time
-
     def ready() -> bool:
         ours = [node.stats_pub, node.policy_pub] + [link.command_pub for link in env.links]
         return (all(pub.get_subscription_count() >= (1 if pub in (node.stats_pub,
