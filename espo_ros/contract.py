@@ -30,7 +30,6 @@ UPDATE_STATS_TYPE = "espo_msgs/msg/UpdateStats"
 POLICY_CHECKPOINT_TYPE = "espo_msgs/msg/PolicyCheckpoint"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
-RESET_SERVICE_TYPE = "espo_msgs/srv/Reset"
 
 
 def in_namespace(namespace: str, relative: str) -> str:
@@ -110,7 +109,8 @@ def run_topics(sim_namespaces: list[str],
     """Every topic of a run whose sims are in ``sim_namespaces``: what a record holds."""
     topics = [t for ns in sim_namespaces for t in sim_topics(ns)]
     return topics + learner_topics(learner_namespace) + [
-        Topic(CLOCK, CLOCK_TYPE, STEP_QOS), Topic(DIAGNOSTICS, DIAGNOSTICS_TYPE, STEP_QOS)]
+        Topic(CLOCK, CLOCK_TYPE, STEP_QOS),
+        Topic(DIAGNOSTICS, DIAGNOSTICS_TYPE, DIAGNOSTICS_QOS)]
 
 
 # ----------------------------------------------------------------- record metadata

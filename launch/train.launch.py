@@ -7,14 +7,13 @@ One sim node in /espo (the learner's default sim_namespaces); add more sim nodes
 own namespaces and set the learner's sim_namespaces parameter to scale out.
 """
 
+from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-from launch import LaunchDescription
 
 ARGS = {
     "task": ("SafetyHopperVelocity-v1", "safe task (espo envs)"),

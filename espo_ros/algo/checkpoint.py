@@ -1,7 +1,8 @@
 """Checkpoints as safetensors: parsed as data on load, never unpickled.
 
-A checkpoint holds the policy, both critics, the observation normaliser, the Lagrange
-multiplier, optimiser moments and generator states as tensors, and in its string metadata
+A checkpoint holds the policy, both critics, the observation normaliser, each part's own
+state (the Lagrange multiplier for Lagrangian algorithms, PPO's optimiser for PPO),
+optimiser moments and generator states as tensors, and in its string metadata
 the resolved config (JSON), the epoch, the sample counters and the optimisers' layouts.
 What goes in is decided by espo_ros/algo/state.py; this module only encodes and decodes.
 """

@@ -22,10 +22,14 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.contract import (
+    COST,
     DEFAULT_NAMESPACE,
+    LAGRANGIAN,
     LEARNER_STATS,
     MODES,
+    REWARD,
     RUN_METADATA,
+    SOFT,
     UPDATE_STATS_TYPE,
     in_namespace,
 )
@@ -356,8 +360,8 @@ def summary_table(summaries: Sequence[Mapping[str, Any]]) -> str:
              "epochs": s["epochs_done"], "steps": s["total_env_steps"],
              "EpRet": s["final_ep_ret"], "EpCost": s["final_ep_cost"],
              "limit": s["cost_limit"], "ok": s["cost_ok"],
-             "reward": s["mode_counts"]["reward"], "soft": s["mode_counts"]["soft"],
-             "cost": s["mode_counts"]["cost"], "lagr": s["mode_counts"]["lagrangian"],
+             "reward": s["mode_counts"][REWARD], "soft": s["mode_counts"][SOFT],
+             "cost": s["mode_counts"][COST], "lagr": s["mode_counts"][LAGRANGIAN],
              "top-ups": s["top_ups"], "wall[s]": s["wall_time_s"]} for s in summaries]
     return format_table(rows, _SUMMARY_COLUMNS, _SUMMARY_FORMATS)
 

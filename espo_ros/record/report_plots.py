@@ -15,12 +15,12 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from espo_ros.contract import MODES
+from espo_ros.contract import COST, LAGRANGIAN, MODES, REWARD, SOFT
 from espo_ros.record.fields import MODE_METRIC
 from espo_ros.record.report_data import RunData, RunGroup, group_runs
 
-_MODE_STYLE = {"reward": ("tab:blue", "o"), "soft": ("tab:orange", "D"),
-               "cost": ("tab:red", "s"), "lagrangian": ("tab:purple", "^")}
+_MODE_STYLE = {REWARD: ("tab:blue", "o"), SOFT: ("tab:orange", "D"),
+               COST: ("tab:red", "s"), LAGRANGIAN: ("tab:purple", "^")}
 _OTHER_STYLE = ("tab:gray", "x")
 _GRID_POINTS = 200
 _PNG_DPI = 110

@@ -13,14 +13,19 @@ _HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP
             "system_default": HistoryPolicy.SYSTEM_DEFAULT}
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT,
-                "system_default": ReliabilityPolicy.SYSTEM_DEFAULT}
+                "system_default": ReliabilityPolicy.SYSTEM_DEFAULT,
+                "best_available": ReliabilityPolicy.BEST_AVAILABLE}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE,
                "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
-               "system_default": DurabilityPolicy.SYSTEM_DEFAULT}
+               "system_default": DurabilityPolicy.SYSTEM_DEFAULT,
+               "best_available": DurabilityPolicy.BEST_AVAILABLE}
 
 
 def rclpy_qos(profile: QosProfile, min_depth: int = 0) -> QoSProfile:
     """rclpy's QoSProfile of a contract profile (string or rmw-int policies).
+
+    History, depth, reliability and durability: what the contract's profiles set (deadline,
+    lifespan and liveliness stay rclpy's defaults, as the contract leaves them unspecified).
 
     ``min_depth`` deepens the history of a subscriber that must not drop (depth is not part
     of QoS matching, so a deeper reader still matches every writer).
