@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from espo_ros.config_ranges import RANGES
 from espo_ros.envs.tasks import TASKS, task_spec
 
 
@@ -186,6 +187,17 @@ class ConfigError(ValueError):
     """A setting is unknown or outside its valid range."""
 
 
+def _int(value: Any) -> int:
+    """An integer from an int, an integral float or a decimal string; never from a bool."""
+    if isinstance(value, bool):
+        raise ValueError  # YAML's true/yes is not a count
+    if isinstance(value, float) and not value.is_integer():
+        raise ValueError  # 2.5 envs: refuse rather than truncate (inf and NaN fail here too)
+    if not isinstance(value, (int, float, str)):
+        raise TypeError
+    return int(value)
+
+
 def _coerce(name: str, value: Any) -> Any:
     """Converts a YAML or command-line value to the field's type, or says why it can't."""
     default = getattr(TrainConfig, name, None) if name != "hidden_sizes" else (64, 64)
@@ -193,7 +205,9 @@ def _coerce(name: str, value: Any) -> Any:
         if name == "hidden_sizes":
             if isinstance(value, str):
                 value = [v for v in value.replace(",", " ").split()]
-            return tuple(int(v) for v in value)
+            if not isinstance(value, (list, tuple)):
+                raise TypeError
+            return tuple(_int(v) for v in value)
         if isinstance(default, bool):
             if isinstance(value, str):
                 if value.lower() in ("true", "1", "yes", "on"):
@@ -201,67 +215,47 @@ def _coerce(name: str, value: Any) -> Any:
                 if value.lower() in ("false", "0", "no", "off"):
                     return False
                 raise ValueError
-            return bool(value)
+            if isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
+                return bool(value)  # 0/1 as a ROS integer parameter is harmless
+            raise ValueError
         if isinstance(default, int):
-            if isinstance(value, float) and not value.is_integer():
-                raise ValueError
-            return int(value)
+            return _int(value)
         if isinstance(default, float):
             if isinstance(value, str) and value.strip().lower() in ("inf", "+inf", ".inf"):
                 return math.inf
             if isinstance(value, str) and value.strip().lower() in ("-inf", "-.inf"):
                 return -math.inf
+            if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+                raise TypeError
             return float(value)
-        return str(value)
-    except (TypeError, ValueError):
-        kind = "list of ints" if name == "hidden_sizes" else type(default).__name__
-        raise ConfigError(f"setting {name}={value!r} is not a valid {kind}") from None
+        return value  # a string setting: validate checks it against its known names
+    except (TypeError, ValueError, OverflowError):
+        kind = {"hidden_sizes": "list of ints", "bool": "boolean (true or false)",
+                "int": "integer", "float": "number"}.get(
+                    "hidden_sizes" if name == "hidden_sizes" else type(default).__name__,
+                    type(default).__name__)
+        raise ConfigError(f"setting {name}={value!r} is invalid; expected {article(kind)}"
+                          ) from None
+
+
+def article(kind: str) -> str:
+    return ("an " if kind[0] in "aeiou" else "a ") + kind
 
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Rejects every invalid setting before any work starts, naming value and valid range."""
-    task_spec(cfg.task)
-    algo_spec(cfg.algo)
-
     def need(ok: bool, name: str, rng: str) -> None:
         if not ok:
             raise ConfigError(f"setting {name}={getattr(cfg, name)!r} is invalid; "
                               f"expected {rng}")
 
-    need(-1.0 < cfg.zeta_minus <= 0.0, "zeta_minus", "-1 < zeta_minus <= 0")
-    need(cfg.zeta_plus >= 0.0 and not math.isnan(cfg.zeta_plus), "zeta_plus",
-         "zeta_plus >= 0")
-    need(cfg.h_minus <= 0.0, "h_minus", "h_minus <= 0 (may be -inf)")
-    need(cfg.h_plus >= 0.0, "h_plus", "h_plus >= 0 (may be inf)")
-    need(0.0 <= cfg.x_r <= 1.0, "x_r", "0 <= x_r <= 1")
-    need(0.0 <= cfg.x_c <= 1.0, "x_c", "0 <= x_c <= 1")
+    need(cfg.task in TASKS, "task", "one of: " + ", ".join(TASKS))
+    need(cfg.algo in ALGORITHMS, "algo", "a known algorithm, one of: " + ", ".join(ALGORITHMS))
+    for name, (ok, rng) in RANGES.items():
+        need(ok(getattr(cfg, name)), name, rng)
     if abs(cfg.x_r + cfg.x_c - 1.0) > 1e-9:
         raise ConfigError(f"settings x_r={cfg.x_r} and x_c={cfg.x_c} are invalid; "
                           "expected x_r + x_c = 1")
-    need(cfg.steps_per_epoch > 0, "steps_per_epoch", "steps_per_epoch (X) > 0")
-    need(cfg.epochs > 0, "epochs", "epochs > 0")
-    need(cfg.num_envs > 0, "num_envs", "num_envs > 0")
-    need(0.0 < cfg.gamma <= 1.0, "gamma", "0 < gamma <= 1")
-    need(0.0 <= cfg.gae_lambda <= 1.0, "gae_lambda", "0 <= gae_lambda <= 1")
-    need(cfg.cost_limit >= 0.0, "cost_limit", "cost_limit >= 0 (costs are >= 0)")
-    need(cfg.target_kl > 0.0, "target_kl", "target_kl > 0")
-    need(cfg.cg_iters > 0, "cg_iters", "cg_iters > 0")
-    need(cfg.cg_damping >= 0.0, "cg_damping", "cg_damping >= 0")
-    need(0.0 < cfg.line_search_decay < 1.0, "line_search_decay", "0 < line_search_decay < 1")
-    need(cfg.line_search_steps > 0, "line_search_steps", "line_search_steps > 0")
-    need(cfg.accept_ratio >= 0.0, "accept_ratio", "accept_ratio >= 0")
-    need(cfg.sample_timing in ("top_up", "next_epoch"), "sample_timing",
-         "'top_up' or 'next_epoch'")
-    need(cfg.activation in ("tanh", "relu"), "activation", "'tanh' or 'relu'")
-    need(len(cfg.hidden_sizes) > 0 and all(h > 0 for h in cfg.hidden_sizes),
-         "hidden_sizes", "one or more positive layer sizes")
-    need(cfg.critic_iters > 0, "critic_iters", "critic_iters > 0")
-    need(cfg.critic_batch_size > 0, "critic_batch_size", "critic_batch_size > 0")
-    need(cfg.ppo_batch_size > 0, "ppo_batch_size", "ppo_batch_size > 0")
-    need(cfg.ppo_iters > 0, "ppo_iters", "ppo_iters > 0")
-    need(cfg.lagrange_init >= 0.0, "lagrange_init", "lagrange_init >= 0")
-    need(cfg.torch_threads > 0, "torch_threads", "torch_threads > 0")
-    need(cfg.checkpoint_every > 0, "checkpoint_every", "checkpoint_every > 0")
     return cfg
 
 
@@ -277,8 +271,15 @@ def load_overrides(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text()) or {}
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path} is a directory; expected a YAML file") from None
+    except OSError as err:
+        raise ConfigError(f"config file {path} cannot be read: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {path} is not a text file; expected YAML") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"config file {path} is not valid YAML: {err}") from None
+        problem = " ".join(str(err).split())  # YAML's message spans lines: keep one
+        raise ConfigError(f"config file {path} is not valid YAML: {problem}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping of setting: value")
     return data
@@ -291,24 +292,50 @@ def parse_set_options(items: list[str]) -> dict[str, Any]:
         key, sep, raw = item.partition("=")
         if not sep or not key:
             raise ConfigError(f"--set {item!r} is not of the form key=value")
-        out[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
+        try:
+            out[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError:
+            out[key.strip()] = raw  # not a YAML scalar ("[1,"): the setting's check names it
     return out
+
+
+def _chosen_task(task: Any, config_file: str | Path | None, file_layer: dict[str, Any],
+                 overrides: dict[str, Any]) -> str:
+    """The one task that every source names, or DEFAULT_TASK when none names one.
+
+    A config file named after a task (config/<task>.yaml, or a copy) is that task's preset:
+    its values are tuned for it, so applying it to another task is refused, as is any other
+    disagreement (``--task``, ``--set task=``, the file's ``task:``), instead of one silently
+    winning.
+    """
+    named: list[tuple[Any, str]] = []
+    if task is not None:
+        named.append((task, "the task argument"))
+    if "task" in overrides:
+        named.append((overrides["task"], "the command line"))
+    if "task" in file_layer:
+        named.append((file_layer["task"], f"config file {config_file}"))
+    if config_file is not None and Path(config_file).stem in TASKS:
+        named.append((Path(config_file).stem, f"config file {config_file}, the preset of "
+                                              f"{Path(config_file).stem}"))
+    for value, source in named:
+        if not isinstance(value, str) or value not in TASKS:
+            raise ConfigError(f"setting task={value!r} (from {source}) is invalid; expected "
+                              f"one of: {', '.join(TASKS)}")
+    if len({value for value, _ in named}) > 1:
+        raise ConfigError("settings disagree on the task: " + ", ".join(
+            f"task={value} ({source})" for value, source in named)
+            + "; name one task (a preset or config file is tuned for its own task)")
+    return named[0][0] if named else DEFAULT_TASK
 
 
 def build_config(task: str | None = None, config_file: str | Path | None = None,
                  overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Defaults, then the task's preset, then a config file, then explicit overrides."""
     layers: list[tuple[str, dict[str, Any]]] = []
-    chosen_task = task
-    if config_file is not None:
-        file_layer = load_overrides(config_file)
-        chosen_task = chosen_task or file_layer.get("task")
-    else:
-        file_layer = {}
+    file_layer = load_overrides(config_file) if config_file is not None else {}
     overrides = dict(overrides or {})
-    chosen_task = overrides.get("task", chosen_task) or DEFAULT_TASK
-    if chosen_task not in TASKS:
-        task_spec(str(chosen_task))  # raises with the known names
+    chosen_task = _chosen_task(task, config_file, file_layer, overrides)
     preset = preset_path(chosen_task)
     if preset is not None:
         layers.append((str(preset), load_overrides(preset)))
