@@ -127,8 +127,8 @@ def test_checkpoint_roundtrip_and_resume(tmp_path: Path) -> None:
     resume_trainer(fresh, path)
     for a, b in zip(trainer.policy.parameters(), fresh.policy.parameters()):
         torch.testing.assert_close(a, b)
-    # The normaliser is restored, then sees the fresh reset's observations once.
-    assert fresh.normalizer.count == pytest.approx(trainer.normalizer.count + cfg.num_envs)
+    # The normaliser is restored exactly (the envs continue where they were, no new reset).
+    assert fresh.normalizer.count == trainer.normalizer.count
     assert (fresh.epoch, fresh.total_steps) == (2, trainer.total_steps)
     fresh.train(epochs=1)
     assert fresh.history[-1]["Train/Epoch"] == 2
@@ -258,8 +258,7 @@ def test_resume_continues_exactly_where_the_saved_run_was(tmp_path: Path) -> Non
         path = save_trainer(trainer, tmp_path / f"{algo}.safetensors")
         fresh = Trainer(trainer.cfg, SafeVectorEnv(trainer.cfg.task, trainer.cfg.num_envs))
         resume_trainer(fresh, path)
-        # The saved trainer takes the same fresh reset a resumed one does.
-        trainer.reset_envs(trainer.cfg.seed + 7919 * trainer.epoch)
+        # In-process envs are in the checkpoint: the resumed run continues their episodes.
         trainer.train(epochs=1)
         fresh.train(epochs=1)
         assert deterministic_part(fresh.history) == deterministic_part(trainer.history[-1:])

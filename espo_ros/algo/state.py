@@ -5,13 +5,26 @@ object into tensors and back: modules and optimisers through their own ``state_d
 ``load_state_dict()`` (an optimiser's nested dict is flattened generically: tensors become
 tensors named by their path, everything else goes to the JSON metadata), generators through
 their state, the multiplier as a tensor, the normaliser through its arrays.
+
+A checkpoint also holds where the envs are, so that a resumed run continues exactly where the
+saved one was (the same metrics, bit for bit, as a run that never stopped): the running
+episodes' sums, the window of finished episodes behind J_c, the last normalised observation
+and, for in-process envs, their physics and generator states (espo_ros/envs/snapshot.py).
+Envs in other processes (ROS mode) restart from a seeded reset instead.
+
+A resumed run is the same run continued, so the settings in ``FIXED_ON_RESUME`` (what is
+trained, on what, with which networks and envs, from which seed and initial values) must
+equal the checkpoint's; any other setting (``epochs``, ``checkpoint_every``,
+``torch_threads``, step sizes and other hyperparameters) may change and is reported.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -20,13 +33,21 @@ from espo_ros.algo.checkpoint import (
     CheckpointError,
     encode_checkpoint,
     load_checkpoint,
-    save_checkpoint,
 )
 from espo_ros.algo.networks import RunningNormalizer
 from espo_ros.algo.trainer import Trainer
+from espo_ros.config import ConfigError
+from espo_ros.envs import snapshot
 
-__all__ = ["FORMAT", "load_state", "policy_payload", "policy_tensors", "resume_trainer",
-           "save_trainer", "trainer_state"]
+__all__ = ["FIXED_ON_RESUME", "FORMAT", "changed_settings", "check_resumable", "load_state",
+           "policy_payload", "policy_tensors", "resume_trainer", "save_state", "save_trainer",
+           "trainer_state"]
+
+FIXED_ON_RESUME = ("task", "algo", "hidden_sizes", "activation", "num_envs", "obs_normalize",
+                   "seed", "log_std_init", "lagrange_init")
+"""Settings a resumed run must share with its checkpoint: the tensors' shapes, the problem,
+the algorithm's parts, the saved envs and random streams, and initial values (which a resumed
+run never uses, so a change would be silently ignored)."""
 
 _TENSOR = "__tensor__"  # the placeholder of a tensor in a flattened structure's skeleton
 
@@ -81,8 +102,35 @@ def unflatten(prefix: str, skeleton: Any, tensors: dict[str, torch.Tensor]) -> A
     return skeleton
 
 
+def _settings(config: dict[str, Any], names: tuple[str, ...] | None = None) -> dict[str, Any]:
+    # hidden_sizes is a list in JSON and may be a tuple in a live config.
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in config.items()
+            if k != "preset" and (names is None or k in names)}
+
+
+def changed_settings(stored: dict[str, Any], config: dict[str, Any]) -> dict[str, tuple]:
+    """{setting: (checkpoint's value, new value)} for every setting that differs."""
+    old, new = _settings(stored), _settings(config)
+    return {k: (old.get(k), new.get(k)) for k in sorted(old.keys() | new.keys())
+            if old.get(k) != new.get(k)}
+
+
+def check_resumable(stored: dict[str, Any], config: dict[str, Any]) -> None:
+    """Refuses, in one line naming each setting and both values, a change of a fixed one."""
+    fixed = {k: v for k, v in changed_settings(stored, config).items()
+             if k in FIXED_ON_RESUME}
+    if fixed:
+        diffs = ", ".join(f"{k} {a!r} in the checkpoint, {b!r} now" for k, (a, b) in fixed.items())
+        raise ConfigError(
+            f"cannot resume: {diffs}; these settings are fixed for a run's life "
+            f"({', '.join(FIXED_ON_RESUME)}); start a new run to train with other ones")
+
+
 def trainer_state(trainer: Trainer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Everything needed to resume: (tensors, metadata) for ``encode_checkpoint``."""
+    """Everything needed to resume: (tensors, metadata) for ``encode_checkpoint``.
+
+    All tensors are copies: the result is a snapshot that later updates do not change.
+    """
     tensors: dict[str, torch.Tensor] = {}
     skeletons: dict[str, Any] = {}
     for name, obj in trainer.stateful().items():
@@ -99,16 +147,49 @@ def trainer_state(trainer: Trainer) -> tuple[dict[str, torch.Tensor], dict[str, 
         else:
             raise TypeError(f"cannot save {name!r}: a {type(obj).__name__}")
     meta = {"config": trainer.cfg.to_dict(), **trainer.counters(), "optimizers": skeletons}
+    tensors.update(episode_tensors(trainer))
+    envs = snapshot.capture(trainer.env)
+    if envs is not None:
+        arrays, meta["envs"] = envs
+        tensors.update({f"envs.{k}": torch.from_numpy(v.copy()) for k, v in arrays.items()})
     return tensors, meta
 
 
+def episode_tensors(trainer: Trainer) -> dict[str, torch.Tensor]:
+    """The running episodes, the finished-episode window (J_c's fallback), the last obs."""
+    ep = trainer.episodes
+    out = {"episodes.ret": torch.from_numpy(ep.ret.copy()),
+           "episodes.cost": torch.from_numpy(ep.cost.copy()),
+           "episodes.len": torch.from_numpy(ep.len.copy()),
+           "episodes.recent": torch.tensor(list(ep.recent), dtype=torch.float64).reshape(-1, 3)}
+    if trainer._obs_norm is not None:
+        out["obs_norm"] = torch.from_numpy(np.array(trainer._obs_norm, dtype=np.float64))
+    return out
+
+
+def load_episodes(trainer: Trainer, tensors: dict[str, torch.Tensor]) -> None:
+    ep = trainer.episodes
+    ep.ret = tensors["episodes.ret"].numpy().copy()
+    ep.cost = tensors["episodes.cost"].numpy().copy()
+    ep.len = tensors["episodes.len"].numpy().copy()
+    ep.recent.clear()
+    ep.recent.extend((float(r), float(c), int(n))
+                     for r, c, n in tensors["episodes.recent"].tolist())
+    trainer._obs_norm = tensors["obs_norm"].numpy().copy()
+
+
 def load_state(trainer: Trainer, tensors: dict[str, torch.Tensor],
-               meta: dict[str, Any]) -> None:
-    """Loads ``trainer_state`` output into a trainer built with the same config."""
+               meta: dict[str, Any]) -> bool:
+    """Loads ``trainer_state`` output into a trainer with the same fixed settings.
+
+    Returns whether the envs continue exactly (their state was saved and they are in this
+    process); otherwise they restart from a reset seeded by the epoch.
+    """
     skeletons = meta.get("optimizers")
     if skeletons is None:
         raise CheckpointError("the checkpoint was written by an older espo without optimiser "
                               "layouts: it can be evaluated but not resumed")
+    check_resumable(meta["config"], trainer.cfg.to_dict())
 
     def under(prefix: str) -> dict[str, torch.Tensor]:
         return {k[len(prefix) + 1:]: v for k, v in tensors.items()
@@ -126,16 +207,43 @@ def load_state(trainer: Trainer, tensors: dict[str, torch.Tensor],
         elif isinstance(obj, torch.Tensor):
             with torch.no_grad():
                 obj.copy_(tensors[name].reshape(obj.shape))
+    # The seeded reset, then (where the envs were saved) everything it touched put back:
+    # envs, running episodes, the normaliser it updated, the last observation.
+    normalizer = {name: obj.state() for name, obj in trainer.stateful().items()
+                  if isinstance(obj, RunningNormalizer)}
     trainer.resume_at({k: meta[k] for k in trainer.counters()})
+    envs = {k[len("envs."):]: v.numpy() for k, v in tensors.items() if k.startswith("envs.")}
+    if "obs_norm" not in tensors or not snapshot.restore(trainer.env, envs,
+                                                         meta.get("envs") or {}):
+        return False
+    for name, obj in trainer.stateful().items():
+        if name in normalizer:
+            obj.load_state(normalizer[name])
+    load_episodes(trainer, tensors)
+    return True
+
+
+def save_state(path: str | Path, state: tuple[dict[str, torch.Tensor], dict[str, Any]]
+               ) -> Path:
+    """Writes a ``trainer_state`` snapshot atomically: a temp file in the same folder,
+    fsync'd, then renamed over the old checkpoint, so a crash leaves the old or the new."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(encode_checkpoint(*state))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
 
 
 def save_trainer(trainer: Trainer, path: str | Path) -> Path:
     """Writes the trainer's checkpoint (atomically) and returns its path."""
-    tensors, meta = trainer_state(trainer)
-    return save_checkpoint(path, tensors, meta)
+    return save_state(path, trainer_state(trainer))
 
 
-def resume_trainer(trainer: Trainer, path: str | Path) -> None:
-    """Loads weights, optimisers, generators and counters; the envs restart from a reset."""
+def resume_trainer(trainer: Trainer, path: str | Path) -> bool:
+    """Loads weights, optimisers, generators, counters and envs (see ``load_state``)."""
     tensors, meta = load_checkpoint(path)
-    load_state(trainer, tensors, meta)
+    return load_state(trainer, tensors, meta)

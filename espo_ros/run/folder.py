@@ -4,8 +4,10 @@ the progress line per update and the summary at the end."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -90,11 +92,52 @@ class RunFolder:
         self._writer.writerow(row)
         self._file.flush()
 
+    def cut_rows(self, epoch: int) -> int:
+        """Drops the rows of updates ``epoch`` and later (and a torn last row): a resumed
+        run continues from an older checkpoint than the file's last row. Train/Epoch is the
+        0-based index of the update, so a checkpoint after ``epoch`` updates keeps rows
+        0..epoch-1. The file is rewritten atomically; returns the number of rows dropped."""
+        if self._writer is not None or not self.csv_path.exists():
+            return 0
+        text = self.csv_path.read_text()
+        rows = list(csv.reader(io.StringIO(text)))
+        if not rows or "Train/Epoch" not in rows[0]:
+            return 0
+        header, body = rows[0], rows[1:]
+        col = header.index("Train/Epoch")
+        keep = [r for r in body if len(r) == len(header) and _epoch_of(r[col]) < epoch]
+        if len(keep) == len(body) and text.endswith("\n"):
+            return 0
+        self._file.close()
+        out = io.StringIO()
+        csv.writer(out).writerows([header, *keep])
+        atomic_write_text(self.csv_path, out.getvalue())
+        self._file = self.csv_path.open("a", newline="")
+        return len(body) - len(keep)
+
     def checkpoint_path(self) -> Path:
         return self.path / "checkpoint.safetensors"
 
     def close(self) -> None:
         self._file.close()
+
+
+def _epoch_of(value: str) -> float:
+    try:
+        return float(value)
+    except ValueError:
+        return math.inf  # a torn row: dropped
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """A temp file in the same folder, fsync'd, renamed over ``path``: old or new, never
+    half of one."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
@@ -128,13 +171,47 @@ def resolve_checkpoint(resume: str | Path) -> Path:
     return path / "checkpoint.safetensors" if path.is_dir() else path
 
 
+def claim_run_folder(path: Path, numbered: bool) -> Path:
+    """Creates ``path`` for a new run, exclusively: a folder holds a run once it has a
+    progress.csv, which is created here with O_EXCL, so two runs never share one. On a
+    collision a ``numbered`` (default) name gets -2, -3, ...; an explicit one is refused."""
+    for k in range(1, 1000):
+        candidate = path if k == 1 else path.with_name(f"{path.name}-{k}")
+        candidate.mkdir(parents=True, exist_ok=True)
+        try:
+            (candidate / "progress.csv").open("x").close()
+            return candidate
+        except FileExistsError:
+            if not numbered:
+                raise ValueError(
+                    f"run folder {candidate} already holds a run (its progress.csv); give a "
+                    f"new --out, or continue that run with --resume {candidate}") from None
+    raise ValueError(f"no free run folder name after {path}-999")
+
+
 def run_folder_for(cfg: TrainConfig, out: str | Path | None,
                    resume: str | Path | None) -> Path:
-    if out is not None:
-        return Path(out)
+    """The run's folder, created for it: the checkpoint's own folder on --resume (the one
+    legitimate reuse), else a new one (``claim_run_folder``)."""
     if resume is not None:
-        return resolve_checkpoint(resume).parent
-    return Path("runs") / default_run_name(cfg)
+        own = resolve_checkpoint(resume).parent
+        if out is None or Path(out).resolve() == own.resolve():
+            return own
+    if out is not None:
+        return claim_run_folder(Path(out), numbered=False)
+    return claim_run_folder(Path("runs") / default_run_name(cfg), numbered=True)
+
+
+def new_log_path(run_dir: Path, name: str) -> Path:
+    """``run_dir/name`` (e.g. sim0.log), or name-2.log, -3, ... when an earlier run of the
+    folder (before a resume) left one: logs are never overwritten."""
+    path = Path(run_dir) / name
+    stem, suffix = path.stem, path.suffix
+    k = 1
+    while path.exists():
+        k += 1
+        path = path.with_name(f"{stem}-{k}{suffix}")
+    return path
 
 
 def new_recording_path(run_dir: Path) -> Path:
