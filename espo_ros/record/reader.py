@@ -27,8 +27,24 @@ from espo_ros.record.rosbag2 import ROSBAG2_METADATA_NAME
 from espo_ros.record.writer import RunRecorder
 
 
-class IncompleteRecordingError(McapError):
+class RecordError(ValueError):
+    """A path that is not a usable record: missing, a directory, empty, not MCAP, not ROS 2."""
+
+
+class IncompleteRecordingError(RecordError, McapError):
     """The file has no summary/footer (never finished); run :func:`recover` on it."""
+
+
+def check_input_file(path: str | os.PathLike[str]) -> None:
+    """Raises :class:`RecordError` unless ``path`` is an existing, non-empty regular file."""
+    if not os.path.lexists(path):
+        raise RecordError(f"{os.fspath(path)}: no such file")
+    if os.path.isdir(path):
+        raise RecordError(f"{os.fspath(path)} is a directory; expected an MCAP record file")
+    if not os.path.isfile(path):
+        raise RecordError(f"{os.fspath(path)} is not a regular file; expected an MCAP record")
+    if os.path.getsize(path) == 0:
+        raise RecordError(f"{os.fspath(path)} is empty; expected an MCAP record")
 
 
 
@@ -248,12 +264,24 @@ def recover(
     ``rosbag2`` record is generated (keeping the old one's ``custom_data`` and ``ros_distro``).
     """
     broken_path, fixed_path = os.fspath(broken_path), os.fspath(fixed_path)
-    if os.path.abspath(broken_path) == os.path.abspath(fixed_path):
-        raise ValueError("recover needs a different output path")
+    check_input_file(broken_path)
+    if os.path.lexists(fixed_path):
+        raise RecordError(f"output {fixed_path} already exists; recover writes a new file and "
+                          "never overwrites one (name a path that does not exist)")
     # Pass 1 reads schemas/channels/metadata (no payloads kept); pass 2 streams messages, so a
     # large file never sits in memory.
     with open(broken_path, "rb") as f:
         first = _linear_scan(f, keep_payloads=False)
+    if first.header is None:
+        raise RecordError(f"{broken_path} is not an MCAP file ({first.error}); nothing to recover")
+    if first.header.profile != "ros2":
+        raise RecordError(f"{broken_path} is an MCAP file of profile {first.header.profile!r}, "
+                          "not a ROS 2 record; recover rewrites ROS 2 records only")
+    try:
+        open(fixed_path, "xb").close()  # claim the path: never overwrite a file made meanwhile
+    except FileExistsError:
+        raise RecordError(f"output {fixed_path} already exists; recover never overwrites a file"
+                          ) from None
     custom_data: dict[str, str] = {}
     ros_distro: str | None = None
     for m in first.metadata:
@@ -327,12 +355,25 @@ def iter_messages(
                    message.publish_time, bytes(message.data))
 
 
-def require_complete(path: str | os.PathLike[str]) -> None:
-    """Raises :class:`IncompleteRecordingError`, naming the fix, unless ``path`` is finished."""
-    if not inspect(path).complete:
+def require_complete(path: str | os.PathLike[str]) -> McapInfo:
+    """The file's :class:`McapInfo` if it is a finished ROS 2 MCAP record, else one clear error.
+
+    Raises :class:`RecordError` for a missing, empty or non-MCAP file and for an MCAP file
+    of another profile (not written by espo or rosbag2), :class:`IncompleteRecordingError`
+    (naming the fix) for an unfinished one.
+    """
+    check_input_file(path)
+    info = inspect(path)
+    if not info.profile and not info.topics:
+        raise RecordError(f"{os.fspath(path)} is not an MCAP file ({info.error})")
+    if not info.complete:
         raise IncompleteRecordingError(
             f"{path} is incomplete (the recorder was killed?): run "
             f"`espo recover {path} -o FIXED.mcap` first")
+    if info.profile != "ros2":
+        raise RecordError(f"{os.fspath(path)} is an MCAP file of profile {info.profile!r}, "
+                          "not a ROS 2 record (espo and rosbag2 write profile 'ros2')")
+    return info
 
 
 def topics_of_type(path: str | os.PathLike[str], type_name: str) -> list[str]:

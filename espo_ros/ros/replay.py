@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import rclpy
@@ -14,14 +15,17 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from espo_ros.contract import DEEP_HISTORY
-from espo_ros.record.reader import require_complete
+from espo_ros.record.reader import RecordError, require_complete
 from espo_ros.ros.qos import message_class
 
 
 def qos_from_metadata(qos_yaml: str):
     """rclpy QoSProfile of the first offered profile (rosbag2's offered_qos_profiles)."""
-    profiles = yaml.safe_load(qos_yaml) if qos_yaml else None
-    if not profiles:
+    try:
+        profiles = yaml.safe_load(qos_yaml) if qos_yaml else None
+    except yaml.YAMLError:
+        profiles = None  # unreadable metadata: rosbag2's fallback, as for none
+    if not isinstance(profiles, list) or not profiles or not isinstance(profiles[0], dict):
         return QoSProfile(depth=10)  # rosbag2's fallback: reliable, volatile, depth 10
     p = profiles[0]
     return QoSProfile(
@@ -36,6 +40,20 @@ def qos_from_metadata(qos_yaml: str):
         else DurabilityPolicy.VOLATILE)
 
 
+def _checked(path: str | Path, messages: Iterator) -> Iterator:
+    """The messages of a finished record; damage met on the way (CRC, zstd) is a RecordError."""
+    it = iter(messages)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - any reader error here means a damaged file
+            raise RecordError(f"{path} is damaged ({type(exc).__name__}: {exc}); `espo recover "
+                              f"{path} -o FIXED.mcap` keeps what is readable") from None
+        yield item
+
+
 def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
            loop: bool = False, wait_for_subscribers: float = 0.0, log=print) -> int:
     """Publishes the recorded messages in log-time order, like `ros2 bag play`.
@@ -44,11 +62,26 @@ def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
     0 = as fast as possible). ``wait_for_subscribers`` waits (bounded) until every
     publisher is matched before the first message.
     """
-    if rate < 0 or math.isnan(rate):
-        raise ValueError(f"--rate {rate} is invalid: expected >= 0 (0 = as fast as possible)")
+    if not (0 <= rate < math.inf):
+        raise ValueError(f"--rate {rate} is invalid: expected a finite rate >= 0 "
+                         "(0 = as fast as possible)")
+    if not (0 <= wait_for_subscribers <= 3600):
+        raise ValueError(f"--wait {wait_for_subscribers} is invalid: expected 0 <= wait <= 3600 "
+                         "seconds")
     require_complete(path)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
+    for ch in summary.channels.values():
+        schema = summary.schemas.get(ch.schema_id)
+        if ch.message_encoding != "cdr" or schema is None:
+            raise RecordError(f"{path}: topic {ch.topic} holds {ch.message_encoding!r} messages "
+                              "without a ROS 2 schema; replay publishes CDR-encoded ROS 2 "
+                              "messages only")
+        try:
+            message_class(schema.name)
+        except (ValueError, ImportError, AttributeError):
+            raise RecordError(f"{path}: topic {ch.topic} has type {schema.name!r}, which this "
+                              "ROS 2 install does not know") from None
     channels = {c.id: c for c in summary.channels.values()
                 if topics is None or c.topic in topics}
     if topics:
@@ -73,8 +106,10 @@ def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
         while True:
             start_wall, first_log = time.monotonic(), None
             with open(path, "rb") as f:
-                for _, channel, message in make_reader(f).iter_messages(
-                        topics=[c.topic for c in channels.values()], log_time_order=True):
+                # CRCs checked: a damaged chunk stops the replay with an error, never garbage
+                messages = make_reader(f, validate_crcs=True).iter_messages(
+                    topics=[c.topic for c in channels.values()], log_time_order=True)
+                for _, channel, message in _checked(path, messages):
                     if first_log is None:
                         first_log = message.log_time
                     if rate > 0:

@@ -16,26 +16,45 @@ from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint
 from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer
-from espo_ros.config import build_config
+from espo_ros.config import ConfigError, TrainConfig, build_config
+from espo_ros.config_ranges import SEED_LIMIT
 from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.record.reader import require_complete, topics_of_type
+from espo_ros.record.reader import RecordError, require_complete
 
 
 def last_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
     """The last PolicyCheckpoint of a record: (tensors, metadata with the run config)."""
-    require_complete(path)
-    topics = topics_of_type(path, POLICY_CHECKPOINT_TYPE)
+    topics = require_complete(path).topics_of_type(POLICY_CHECKPOINT_TYPE)
     data, topic = None, None
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
-                                                               log_time_order=True):
-            data, topic = bytes(msg.data), channel.topic
+    try:
+        with open(path, "rb") as f:
+            # CRCs checked: a damaged chunk is an error, never a policy decoded from garbage.
+            reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
+                                                                   log_time_order=True):
+                data, topic = bytes(msg.data), channel.topic
+    except Exception as exc:  # noqa: BLE001 - CRC, decompression or CDR errors: a damaged file
+        raise RecordError(f"{path} is damaged ({type(exc).__name__}: {exc}); `espo recover "
+                          f"{path} -o FIXED.mcap` keeps what is readable") from None
     if data is None:
         raise CheckpointError(f"{path} holds no {POLICY_CHECKPOINT_TYPE} message: "
                               "nothing to evaluate")
     return decode_checkpoint(data, source=f"{path}:{topic}")
+
+
+def stored_config(meta: dict, path: str | Path) -> TrainConfig:
+    """The run's settings from the checkpoint's metadata, checked like any other config."""
+    stored = meta.get("config") if isinstance(meta, dict) else None
+    if not isinstance(stored, dict) or not isinstance(stored.get("task"), str):
+        raise CheckpointError(f"{path}: the policy checkpoint holds no run config with a task")
+    stored = dict(stored)
+    stored.pop("preset", None)
+    try:
+        return build_config(stored["task"], overrides=stored)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: the run config stored with its policy is invalid: {err}"
+                          ) from None
 
 
 @dataclass
@@ -57,19 +76,27 @@ class EvalResult:
 def evaluate(path: str | Path, episodes: int = 5, seed: int = 10_000,
              deterministic: bool = True) -> EvalResult:
     """Runs ``episodes`` episodes of the record's task with its last policy (mean action)."""
-    if episodes < 1:
-        raise ValueError(f"--episodes {episodes} is invalid: expected >= 1")
+    if not 1 <= episodes <= 1_000_000:
+        raise ValueError(f"--episodes {episodes} is invalid: expected 1 <= episodes <= 1000000")
+    if not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"--seed {seed} is invalid: expected 0 <= seed < 2**32")
     tensors, meta = last_policy(path)
-    stored = dict(meta["config"])
-    stored.pop("preset", None)
-    cfg = build_config(stored["task"], overrides=stored)
+    cfg = stored_config(meta, path)
     env = SafeVectorEnv(cfg.task, 1)
     policy = GaussianPolicy(env.obs_dim, env.act_dim, cfg.hidden_sizes, cfg.activation,
                             cfg.log_std_init)
-    policy.load_state_dict({k[len("policy."):]: v for k, v in tensors.items()
-                            if k.startswith("policy.")})
     norm = RunningNormalizer(env.obs_dim, cfg.obs_clip, cfg.obs_normalize)
-    norm.load_state({k: tensors[f"normalizer.{k}"].numpy() for k in ("mean", "var", "count")})
+    try:
+        policy.load_state_dict({k[len("policy."):]: v for k, v in tensors.items()
+                                if k.startswith("policy.")})
+        norm.load_state({k: tensors[f"normalizer.{k}"].numpy()
+                         for k in ("mean", "var", "count")})
+    except (RuntimeError, KeyError, ValueError) as err:  # missing or mis-shaped tensors
+        env.close()
+        problem = " ".join(str(err).split())  # torch's size-mismatch message spans lines
+        raise CheckpointError(f"{path}: the recorded policy does not fit its run config "
+                              f"({cfg.task}, hidden_sizes {list(cfg.hidden_sizes)}): "
+                              f"{problem}") from None
     gen = torch.Generator().manual_seed(seed)
     result = EvalResult([], [], [], cfg.cost_limit)
     obs = env.reset(seed)
