@@ -26,15 +26,15 @@ _SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 _ARENA = ("efc_", "iefc_", "efm_", "island_", "map_", "contact")
 
 
+_NAMES: list[str] = []  # the numeric array fields of mjData, found once (dir() is slow)
+
+
 def _derived(data: mujoco.MjData) -> dict[str, np.ndarray]:
-    out = {}
-    for name in dir(data):
-        if name.startswith("_") or name.startswith(_ARENA):
-            continue
-        value = getattr(data, name, None)
-        if isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
-            out[name] = value
-    return out
+    if not _NAMES:
+        _NAMES.extend(n for n in dir(data) if not n.startswith(("_", *_ARENA))
+                      and isinstance(getattr(data, n, None), np.ndarray)
+                      and getattr(data, n).dtype.kind in "fiub")
+    return {n: getattr(data, n) for n in _NAMES}
 
 
 def local_vector_env(env: Any) -> SafeVectorEnv | None:

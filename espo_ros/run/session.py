@@ -78,9 +78,9 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
     Every stop writes the checkpoint of the last finished update: the end, a callback's
     stop, and anything raised out of the loop (Ctrl-C, SIGTERM, a sim lost), which is then
     raised on. An update cut short has changed the trainer half-way, so its state is never
-    saved: after each update the loop keeps a copy of the trainer's state (a few hundred KB,
-    milliseconds) and writes that copy. A resumed run first drops the progress rows the
-    checkpoint has not seen (a run that went on after it).
+    saved: after each update the loop keeps a copy of the trainer's state (0.4-1.5 MB,
+    tens of milliseconds with 16 envs) and writes that copy. A resumed run first drops the
+    progress rows the checkpoint has not seen (a run that went on after it).
     """
     cfg = trainer.cfg
     # Process-wide, so it is set here by the run and not by the Trainer: 1 thread keeps
