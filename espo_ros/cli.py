@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from espo_ros.config import ALGORITHMS, ConfigError, build_config, parse_set_options
+from espo_ros.contract import EXIT_INTERRUPTED, EXIT_RECORD_INCOMPLETE, EXIT_USAGE
 from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
@@ -111,7 +112,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     if not info.complete:
         print(f"\nINCOMPLETE: {args.file} has no summary/footer (recorder killed?); counts "
               f"come from a scan. Fix it with: espo recover {args.file} -o FIXED.mcap")
-        return 1
+        return EXIT_RECORD_INCOMPLETE
     try:
         s = summary(load_run(args.file))
     except ValueError as err:
@@ -233,12 +234,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except ConfigError as err:
         print(f"espo: error: {err}", file=sys.stderr)
-        return 2
-    except (ValueError, LookupError, OSError) as err:  # bad task, checkpoint, file
+        return EXIT_USAGE
+    except (ValueError, LookupError, OSError) as err:  # bad task, checkpoint, file, domain
         print(f"espo: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -126,12 +126,24 @@ MODES = (REWARD, SOFT, COST, LAGRANGIAN)
 the Lagrangian of the two."""
 
 # ------------------------------------------------------------------------ exit codes
+# docs/ros.md ("Exit codes") has the table of which command or node exits with which.
 EXIT_OK = 0
+"""Done; for a node also stopped by SIGINT or SIGTERM (ROS convention)."""
+EXIT_RECORD_INCOMPLETE = 1
+"""espo info: the file has no summary/footer (repair a copy with espo recover)."""
 EXIT_USAGE = 2
 """Bad input: a setting, a file, a task, sims that do not fit the run."""
 EXIT_SIM_TIMEOUT = 3
-"""A sim node did not answer (or none was found) within its timeout."""
+"""A sim node did not answer, none was found within its timeout, or its process died."""
 EXIT_IDLE = 4
 """sim_node: no command within idle_timeout."""
+EXIT_RECORD_FAILED = 5
+"""The record is broken or lost messages: the recorder died, hung or could not write."""
+EXIT_NO_RECORDER = 6
+"""learner_node (wait_for_recorder): no recorder subscribed within connect_timeout."""
+EXIT_SIGNAL_BASE = 128
+"""A process ended by signal N is reported as 128 + N (137 for SIGKILL), as shells do."""
 EXIT_INTERRUPTED = 130
-"""Ctrl-C or SIGTERM (128 + SIGINT, as shells report it)."""
+"""espo: stopped by Ctrl-C / SIGINT (128 + SIGINT)."""
+EXIT_TERMINATED = 143
+"""espo: stopped by SIGTERM (128 + SIGTERM)."""

@@ -33,7 +33,8 @@ from espo_ros.config import (
     field_docs,
 )
 from espo_ros.contract import (
-    EXIT_INTERRUPTED,
+    EXIT_NO_RECORDER,
+    EXIT_OK,
     EXIT_SIM_TIMEOUT,
     EXIT_USAGE,
     LEARNER_POLICY,
@@ -118,6 +119,10 @@ class LearnerNode(Node):
             pass
 
 
+class RecorderTimeoutError(RuntimeError):
+    """wait_for_recorder gave up: the sims are there, the recorder is not."""
+
+
 def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -> None:
     """Bounded wait until another subscriber (the recorder) matches every run topic."""
     def ready() -> bool:
@@ -131,8 +136,10 @@ def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -
     deadline = time.monotonic() + timeout
     while not ready():
         if time.monotonic() > deadline:
-            raise SimTimeoutError(f"no recorder subscribed to the run topics within {timeout:g} "
-                                  "s (wait_for_recorder is set)")
+            raise RecorderTimeoutError(
+                f"no recorder subscribed to every run topic within {timeout:g} s "
+                "(wait_for_recorder is set): start a recorder_node for these sims, or set "
+                "wait_for_recorder:=false to train unrecorded")
         time.sleep(0.05)
 
 
@@ -185,15 +192,16 @@ def main(args: list[str] | None = None) -> int:
             "config_file", "run_dir", "resume", "sim_namespaces", "step_timeout",
             "connect_timeout", "wait_for_recorder",
             *(k for k in CONFIG_FIELDS if k != "preset")]):
-        return 0
+        return EXIT_OK
     # Our own signal handling: Ctrl-C / SIGTERM raise KeyboardInterrupt in the epoch loop while
-    # the context stays valid, so the last stats and policy still reach the recorder.
+    # the context stays valid, so the last stats and policy still reach the recorder. Either
+    # is a requested stop: exit 0, as ROS nodes do under ros2 run / ros2 launch.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = None
     spinner = None
     executor = SingleThreadedExecutor()
-    code = 0
+    code = EXIT_OK
     try:
         node = LearnerNode()
         executor.add_node(node)
@@ -202,10 +210,13 @@ def main(args: list[str] | None = None) -> int:
         spinner.start()
         code = run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_INTERRUPTED
+        code = EXIT_OK
     except SimTimeoutError as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
         code = EXIT_SIM_TIMEOUT
+    except RecorderTimeoutError as err:
+        print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
+        code = EXIT_NO_RECORDER
     except (SimMismatchError, ConfigError, ValueError) as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
         code = EXIT_USAGE
@@ -214,7 +225,7 @@ def main(args: list[str] | None = None) -> int:
         # shut-down context: that is the interrupt, not a crash.
         if rclpy.ok():
             raise
-        code = EXIT_INTERRUPTED
+        code = EXIT_OK
     finally:
         if node is not None:
             node.flush_publishers()

@@ -1,23 +1,32 @@
 """recorder_node: records a run's topics to one MCAP file, as the CDR bytes that arrived.
 
 Subscribes with raw=True (no deserialisation on the hot path), writes with the ROS-free
-RunRecorder, flushes on a timer, fsyncs when a policy arrives, finishes on SIGINT/SIGTERM,
-and reports per topic what it received, wrote and found missing in the step sequence.
+RunRecorder, flushes on a timer, fsyncs when a policy arrives, finishes on SIGINT/SIGTERM
+(ignoring further ones until the file is done), and reports per topic what it received,
+wrote and found missing in the step sequence. A failed write (disk full, file size limit,
+I/O error) ends it with one line naming the file and exit status 5; the timer touches
+heartbeat_file, so a launcher can tell a hung recorder from a quiet run.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import signal
 import sys
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from espo_ros.contract import (
     DEEP_HISTORY,
+    EXIT_OK,
+    EXIT_RECORD_FAILED,
+    EXIT_USAGE,
     LEARNER_POLICY,
     RECORDING_REPORT,
     RUN_METADATA,
@@ -27,7 +36,7 @@ from espo_ros.contract import (
 from espo_ros.record.metadata import GapTracker, sequence_number
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
-from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.qos import message_class, offered_profile, rclpy_qos
 
 
@@ -45,6 +54,8 @@ class RecorderNode(Node):
             description="seconds between flushes of the open chunk to disk", **ro))
         self.declare_parameter("compression", "zstd", ParameterDescriptor(
             description="zstd, lz4 or none", **ro))
+        self.declare_parameter("heartbeat_file", "", ParameterDescriptor(
+            description="file whose mtime the recorder renews every flush_period", **ro))
         output = Path(self.get_parameter("output").value)
         output.parent.mkdir(parents=True, exist_ok=True)
         meta_file = self.get_parameter("metadata_file").value
@@ -63,7 +74,10 @@ class RecorderNode(Node):
             self.create_subscription(message_class(topic.type_name), topic.name,
                                      self._callback(topic),
                                      rclpy_qos(topic.qos, min_depth=DEEP_HISTORY), raw=True)
-        self.create_timer(float(self.get_parameter("flush_period").value), self.writer.flush)
+        self.heartbeat = self.get_parameter("heartbeat_file").value
+        if self.heartbeat:
+            Path(self.heartbeat).touch()
+        self.create_timer(float(self.get_parameter("flush_period").value), self._on_timer)
         self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
 
     def _channel(self, topic: Topic) -> int:
@@ -89,7 +103,13 @@ class RecorderNode(Node):
                 self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
         return on_message
 
+    def _on_timer(self) -> None:
+        self.writer.flush()
+        if self.heartbeat:
+            os.utime(self.heartbeat)  # after the flush: a write that hangs stops the beat
+
     def finish(self) -> dict[str, str]:
+        """The loss report, written into the file with its summary and footer."""
         report = self.gaps.report(self.writer.message_counts)
         if not self.writer.finished:
             self.writer.add_metadata(RECORDING_REPORT, report)
@@ -97,27 +117,66 @@ class RecorderNode(Node):
         return report
 
 
+def hold_stop_signals() -> None:
+    """A second Ctrl-C, or launch's SIGTERM after SIGINT, must not cut the footer off."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "recorder_node", __doc__, [
-            "output", "sim_namespaces", "metadata_file", "flush_period", "compression"]):
-        return 0
+            "output", "sim_namespaces", "metadata_file", "flush_period", "compression",
+            "heartbeat_file"]):
+        return EXIT_OK
     # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)
     node = None
+    failure: OSError | None = None
+    code = EXIT_OK
     try:
         node = RecorderNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except OSError as err:  # disk full (ENOSPC), file size limit (EFBIG), I/O error
+        failure = err
+    except ValueError as err:  # a bad parameter (compression, chunk size, metadata file)
+        print(f"recorder_node: error: {err}", file=sys.stderr, flush=True)
+        code = EXIT_USAGE
+    except ParameterException as err:  # a -p value rclpy refuses (type, range)
+        print(f"recorder_node: error: {parameter_error(err)}", file=sys.stderr, flush=True)
+        code = EXIT_USAGE
     finally:
+        hold_stop_signals()
         if node is not None:
-            report = node.finish()
-            for topic, line in report.items():
-                print(f"recorder: {topic}: {line}", flush=True)
+            code = finish_file(node, failure) or code
             node.destroy_node()
+        elif failure is not None:
+            print(f"recorder_node: error: cannot record: {failure}", file=sys.stderr,
+                  flush=True)
+            code = EXIT_RECORD_FAILED
         rclpy.try_shutdown()
-    return 0
+    return code
+
+
+def finish_file(node: RecorderNode, failure: OSError | None) -> int:
+    """Finishes the file as far as the disk allows; prints the report or what went wrong."""
+    output = node.writer.path
+    try:
+        report = node.finish()
+    except OSError as err:
+        failure = failure or err
+        report = {}
+    if failure is None:
+        for topic, line in report.items():
+            print(f"recorder: {topic}: {line}", flush=True)
+        return EXIT_OK
+    done = "but its summary was written" if report else "and it has no summary/footer"
+    print(f"recorder_node: error: writing {output} failed ({failure.strerror or failure}) "
+          f"after {sum(node.writer.message_counts.values())} messages, {done}; repair a "
+          f"copy with `espo recover {output} -o FIXED.mcap`", file=sys.stderr, flush=True)
+    return EXIT_RECORD_FAILED
 
 
 if __name__ == "__main__":

@@ -175,7 +175,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "sim_node", __doc__, [
             "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout"]):
-        return 0
+        return EXIT_OK
     rclpy.init(args=argv)
     code = EXIT_OK
     node = None

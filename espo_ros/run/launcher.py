@@ -1,29 +1,48 @@
 """``espo train`` in ROS mode: sim node(s), learner and recorder as separate processes.
 
 The Python counterpart of launch/train.launch.py for machines without ros2launch: the same
-executables with the same parameters, in an isolated ROS domain with localhost-only
-discovery. Ctrl-C is passed on; every wait is bounded; the exit code is the learner's.
+executables with the same parameters, in a ROS domain no one else on this machine uses
+(run/domain.py) with localhost-only discovery. Every child is watched the whole run: a sim
+or recorder that dies, or a recorder that stops making progress, stops the run at once
+with a message that says so. SIGINT/SIGTERM are forwarded (learner first); every wait is
+bounded. Exit codes: docs/ros.md, "Exit codes".
 """
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
-import random
-import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
 from espo_ros.config import TrainConfig
-from espo_ros.contract import DEFAULT_NAMESPACE, EXIT_INTERRUPTED, EXIT_OK, RECORDING_REPORT
+from espo_ros.contract import (
+    DEFAULT_NAMESPACE,
+    EXIT_OK,
+    EXIT_RECORD_FAILED,
+    EXIT_SIGNAL_BASE,
+    EXIT_SIM_TIMEOUT,
+    RECORDING_REPORT,
+)
 from espo_ros.record.metadata import run_metadata
 from espo_ros.record.reader import inspect
+from espo_ros.run.children import (
+    STOP_TIMEOUT,
+    Child,
+    Heartbeat,
+    Progress,
+    StopSignals,
+    own_session,
+    stop,
+)
+from espo_ros.run.domain import choose_domain
 from espo_ros.run.folder import (
+    new_log_path,
     new_recording_path,
     print_run_summary,
     resolve_checkpoint,
@@ -31,7 +50,10 @@ from espo_ros.run.folder import (
 )
 
 NAMESPACE = DEFAULT_NAMESPACE
-STOP_TIMEOUT = 15.0
+POLL_PERIOD = 0.1
+# A recorder beats every flush period (1 s); an fsync at a policy may take a few seconds on a
+# slow disk, so only a much longer silence counts as hung.
+RECORDER_STALL_TIMEOUT = 20.0
 
 
 def executable(name: str) -> list[str]:
@@ -62,10 +84,8 @@ def sim_namespaces(sim_nodes: int) -> list[str]:
 
 
 def ros_environment() -> dict[str, str]:
-    """This run's environment: its own ROS domain unless one is set, localhost discovery."""
+    """This run's environment, localhost discovery unless set (the domain: choose_domain)."""
     env = dict(os.environ)
-    if not env.get("ROS_DOMAIN_ID"):
-        env["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 100))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
@@ -98,121 +118,209 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
     return cmd
 
 
-def recorder_command(path: Path, namespaces: list[str], meta_file: Path) -> list[str]:
-    return [*executable("recorder_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
-            "-p", f"output:={path}", "-p", f"metadata_file:={meta_file}",
-            "-p", f"sim_namespaces:={ros_list(namespaces)}"]
+def recorder_command(path: Path, namespaces: list[str], meta_file: Path,
+                     heartbeat: Path | None = None) -> list[str]:
+    cmd = [*executable("recorder_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
+           "-p", f"output:={path}", "-p", f"metadata_file:={meta_file}",
+           "-p", f"sim_namespaces:={ros_list(namespaces)}"]
+    return cmd + (["-p", f"heartbeat_file:={heartbeat}"] if heartbeat is not None else [])
 
 
-def _detached_child() -> None:
-    """preexec_fn of sims and recorder: out of the terminal's process group (the launcher
-    stops them, after the learner, so the recorder sees the learner's last messages) and
-    sent SIGINT by the kernel if the launcher dies, so nothing is left running."""
-    os.setsid()
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)  # PR_SET_PDEATHSIG
+def recording_outcome(path: Path) -> tuple[bool, str]:
+    """What the record says about itself (its espo_recording loss report): (intact, line).
 
-
-def _foreground_child() -> None:
-    """preexec_fn of the learner: stays in the terminal's group, dies with the launcher."""
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)
-
-
-def stop(procs: list[subprocess.Popen], timeout: float = STOP_TIMEOUT,
-         already_interrupted: bool = False) -> None:
-    """SIGINT (clean shutdown, files finished), then SIGTERM, then SIGKILL; all bounded.
-
-    ``already_interrupted``: the processes got the terminal's SIGINT themselves; a second
-    one would cut their clean shutdown short, so only wait before escalating.
+    Intact only when the file is finished, has a report, holds messages and every topic's
+    count is whole: what arrived was written and no step index or epoch is missing.
     """
-    steps = ((None if already_interrupted else signal.SIGINT, timeout),
-             (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
-    for sig, wait in steps:
-        alive = [p for p in procs if p.poll() is None]
-        if not alive:
-            return
-        for p in alive:
-            if sig is not None:
-                p.send_signal(sig)
-        deadline = time.monotonic() + wait
-        for p in alive:
-            try:
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-
-
-def recording_outcome(path: Path) -> str:
-    """What the record says about itself: the recorder's own loss report (espo_recording)."""
+    fix = f"repair a copy with `espo recover {path} -o FIXED.mcap`"
     if not path.exists():
-        return f"espo: no record was written to {path}"
+        return False, f"espo: no record was written to {path}"
     info = inspect(path)
     report = info.metadata.get(RECORDING_REPORT)
-    if not info.complete or report is None:
-        return (f"espo: the record {path} is incomplete (the recorder did not finish it); "
-                f"repair a copy with `espo recover {path} -o FIXED.mcap`")
-    lost = [f"{topic}: {line}" for topic, line in sorted(report.items())
-            if "missing_in_sequence=0" not in line]
-    return (f"espo: recorded {len(report)} topics to {path}"
-            + (f"; LOST MESSAGES: {'; '.join(lost)}" if lost else ", nothing lost"))
+    if not info.complete:
+        return False, (f"espo: the record {path} is incomplete (the recorder did not finish "
+                       f"it); {fix}")
+    if report is None:
+        return False, (f"espo: the record {path} has no loss report ({RECORDING_REPORT}): "
+                       "the recorder did not finish it; what was lost is unknown")
+    if not report:
+        return False, (f"espo: the record {path} holds no messages: the recorder received "
+                       "nothing from the run")
+    lost = [f"{topic}: {line}" for topic, line in sorted(report.items()) if _lossy(line)]
+    if lost:
+        return False, f"espo: recorded {len(report)} topics to {path}; LOST MESSAGES: " + \
+            "; ".join(lost)
+    return True, f"espo: recorded {len(report)} topics to {path}, nothing lost"
+
+
+def _lossy(line: str) -> bool:
+    """A report line "received=R written=W missing_in_sequence=M" that lost something."""
+    try:
+        counts = dict((k, int(v)) for k, v in (f.split("=", 1) for f in line.split()))
+        return counts["written"] < counts["received"] or counts["missing_in_sequence"] > 0
+    except (KeyError, ValueError):
+        return True  # a line that cannot be read proves nothing
+
+
+@dataclass
+class Outcome:
+    """Why the watch loop ended, the messages to print and the exit status."""
+
+    code: int
+    messages: list[str] = field(default_factory=list)
+    record_broken: bool = False
+
+
+def watch(learner: Child, sims: list[Child], recorder: Child | None,
+          heartbeat: Heartbeat | None, signals: StopSignals, progress: Progress) -> Outcome:
+    """Polls every child until the learner ends, a signal arrives or another child fails."""
+    while True:
+        if signals.first is not None:
+            return Outcome(EXIT_SIGNAL_BASE + signals.first)
+        if learner.poll() is not None:
+            return Outcome(learner.status())
+        for sim in sims:
+            if sim.poll() is not None:
+                when = "during training" if progress.started() else "during start-up"
+                return Outcome(EXIT_SIM_TIMEOUT, [
+                    f"espo: {sim.name} {sim.ended()} {when}{sim.last_lines()}"])
+        if recorder is not None:
+            if recorder.poll() is not None:
+                return Outcome(EXIT_RECORD_FAILED, [
+                    f"espo: {recorder.name} {recorder.ended()} while recording"
+                    f"{recorder.last_lines()}"], record_broken=True)
+            stale = heartbeat.stale_for() if heartbeat is not None else None
+            if stale is not None:
+                recorder.popen.kill()  # a hung recorder finishes nothing: no stop timeout
+                return Outcome(EXIT_RECORD_FAILED, [
+                    f"espo: {recorder.name} stopped making progress (no heartbeat for "
+                    f"{stale:.0f} s, limit {heartbeat.stall_timeout:g} s) and was killed"
+                    f"{recorder.last_lines()}"], record_broken=True)
+        time.sleep(POLL_PERIOD)
 
 
 def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None = None,
                     sim_nodes: int = 1, record: bool = True, step_timeout: float = 10.0,
-                    recording_path: Path | None = None) -> int:
+                    recording_path: Path | None = None,
+                    recorder_stall_timeout: float = RECORDER_STALL_TIMEOUT) -> int:
     run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
     layout = split_envs(cfg.num_envs, sim_nodes)
-    namespaces = sim_namespaces(sim_nodes)
     env = ros_environment()
+    domain = choose_domain(os.environ.get("ROS_DOMAIN_ID"),
+                           env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    env["ROS_DOMAIN_ID"] = str(domain.domain)
+    if domain.warning:
+        print(domain.warning, file=sys.stderr, flush=True)
+    try:
+        with StopSignals() as signals:
+            return _launch(cfg, run_dir, resume, layout, record, step_timeout, recording_path,
+                           recorder_stall_timeout, env, signals)
+    finally:
+        domain.release()
+
+
+def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
+            layout: list[tuple[int, int]], record: bool, step_timeout: float,
+            recording_path: Path | None, stall_timeout: float, env: dict[str, str],
+            signals: StopSignals) -> int:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    namespaces = sim_namespaces(len(layout))
     config_file = run_dir / "train_config.yaml"
     config_file.write_text(yaml.safe_dump(
         {k: v for k, v in cfg.to_dict().items() if k != "preset"}, sort_keys=False))
     print(f"espo: training {cfg.algo} on {cfg.task} over ROS 2 (ROS_DOMAIN_ID="
-          f"{env['ROS_DOMAIN_ID']}, {sim_nodes} sim node(s), {cfg.num_envs} envs); "
+          f"{env['ROS_DOMAIN_ID']}, {len(layout)} sim node(s), {cfg.num_envs} envs); "
           f"run folder {run_dir}", flush=True)
-
-    helpers: list[subprocess.Popen] = []
+    progress = Progress(run_dir / "progress.csv")
+    sims: list[Child] = []
+    recorder: Child | None = None
+    heartbeat: Heartbeat | None = None
+    learner: Child | None = None
+    path: Path | None = None
     logs = []
-    learner = None
+
+    def start(name: str, cmd: list[str], log_path: Path | None) -> Child:
+        log = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
+        if log is not None:
+            logs.append(log)
+        popen = subprocess.Popen(cmd, env=env, stdout=log, preexec_fn=own_session,
+                                 stderr=subprocess.STDOUT if log is not None else None)
+        return Child(name, popen, log_path)
+
+    outcome = Outcome(EXIT_OK)
     try:
         for k, ((n, offset), ns) in enumerate(zip(layout, namespaces)):
-            log = open(run_dir / f"sim{k}.log", "w")
-            logs.append(log)
-            helpers.append(subprocess.Popen(sim_command(cfg, ns, n, offset, k == 0), env=env,
-                                            stdout=log, stderr=subprocess.STDOUT,
-                                            preexec_fn=_detached_child))
+            sims.append(start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0),
+                              new_log_path(run_dir, f"sim{k}.log")))
         if record:
             path = Path(recording_path or new_recording_path(run_dir)).resolve()
             meta_file = run_dir / "run_metadata.json"
             meta_file.write_text(json.dumps(run_metadata(cfg, "ros", sys.argv)))
-            log = open(run_dir / "recorder.log", "w")
-            logs.append(log)
-            recorder = subprocess.Popen(recorder_command(path, namespaces, meta_file),
-                                        env=env, stdout=log, stderr=subprocess.STDOUT,
-                                        preexec_fn=_detached_child)
-            helpers.append(recorder)
+            heartbeat = Heartbeat(run_dir / "recorder.heartbeat", stall_timeout)
+            recorder = start("recorder_node", recorder_command(path, namespaces, meta_file,
+                                                               heartbeat.path),
+                             new_log_path(run_dir, "recorder.log"))
             print(f"espo: recording to {path}", flush=True)
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
             # recorder has subscribed to every run topic, and gives up after its timeout.
-        learner = subprocess.Popen(
-            learner_command(config_file, run_dir, namespaces, step_timeout, resume,
-                            wait_for_recorder=record), env=env,
-            preexec_fn=_foreground_child)
-        code = learner.wait()
-    except KeyboardInterrupt:
-        # The terminal sent SIGINT to the whole group; give the learner time to finish.
-        code = EXIT_INTERRUPTED
-        if learner is not None:
-            stop([learner], already_interrupted=True)
+        if signals.first is None:
+            learner = start("learner_node", learner_command(
+                config_file, run_dir, namespaces, step_timeout, resume,
+                wait_for_recorder=record), None)
+            outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
+        else:
+            outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)
     finally:
-        stop(helpers)
+        if signals.first is not None:
+            outcome.messages.insert(0, f"espo: {signals.first.name}: stopping the learner, "
+                                    "then the sims and the recorder")
+        for message in outcome.messages:  # at once: the stop below may take a while
+            print(message, file=sys.stderr, flush=True)
+        outcome.messages = shut_down(learner, sims, recorder)
         for log in logs:
             log.close()
-    if record:
-        print(recording_outcome(path), flush=True)
-    if code not in (EXIT_OK, EXIT_INTERRUPTED):
-        print(f"espo: learner exited with status {code}; sim logs in {run_dir}",
-              file=sys.stderr)
+        if heartbeat is not None:
+            heartbeat.remove()
+    return report(outcome, learner, recorder, path, run_dir)
+
+
+def shut_down(learner: Child | None, sims: list[Child],
+              recorder: Child | None) -> list[str]:
+    """The learner first (it checkpoints and publishes its last messages), then the rest."""
+    messages = []
+    helpers = sims + ([recorder] if recorder is not None else [])
+    for group in ([learner] if learner is not None else [], helpers):
+        for child in stop(group):
+            messages.append(f"espo: {child.name} did not stop within {STOP_TIMEOUT:g} s of "
+                            "SIGTERM and was killed")
+    return messages
+
+
+def report(outcome: Outcome, learner: Child | None, recorder: Child | None,
+           path: Path | None, run_dir: Path) -> int:
+    """Prints what happened and returns the exit status of `espo train`."""
+    code = outcome.code
+    messages = list(outcome.messages)
+    if learner is not None and learner.poll() is not None and learner.status() != EXIT_OK \
+            and code == learner.status():
+        messages.append(f"espo: {learner.name} {learner.ended()}; logs in {run_dir}")
+    if recorder is not None and recorder.poll() not in (None, EXIT_OK) \
+            and not outcome.record_broken:
+        messages.append(f"espo: {recorder.name} {recorder.ended()}{recorder.last_lines()}")
+        outcome.record_broken = True
+    if path is not None:
+        intact, line = recording_outcome(path)
+        if not intact or outcome.record_broken:
+            if "espo recover" not in line:
+                line += (f"; the file may be damaged: repair a copy with "
+                         f"`espo recover {path} -o FIXED.mcap`")
+            messages.append(line)
+            if code == EXIT_OK:
+                code = EXIT_RECORD_FAILED
+        else:
+            print(line, flush=True)
+    for message in messages:
+        print(message, file=sys.stderr, flush=True)
     return code
 
 
