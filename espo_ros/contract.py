@@ -30,6 +30,10 @@ UPDATE_STATS_TYPE = "espo_msgs/msg/UpdateStats"
 POLICY_CHECKPOINT_TYPE = "espo_msgs/msg/PolicyCheckpoint"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+RESET_TYPE = "espo_msgs/srv/Reset"
+
+SEED_MAX = 2**63 - 1
+"""Seeds travel as int64 (Reset.seed, EnvSpec.seed): env i's seed + offset + i stays below."""
 
 
 def in_namespace(namespace: str, relative: str) -> str:

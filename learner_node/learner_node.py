@@ -16,10 +16,12 @@ from pathlib import Path
 
 import rclpy
 from espo_msgs.msg import PolicyCheckpoint, UpdateStats
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT
 from espo_ros.algo.state import policy_payload
@@ -31,6 +33,7 @@ from espo_ros.config import (
     TrainConfig,
     build_config,
     field_docs,
+    load_overrides,
 )
 from espo_ros.contract import (
     EXIT_NO_RECORDER,
@@ -42,9 +45,10 @@ from espo_ros.contract import (
     SIM_TRANSITIONS,
     in_namespace,
 )
+from espo_ros.protocol import Signer
 from espo_ros.record.fields import policy_fields
 from espo_ros.ros.convert import stats_msg, to_msg
-from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.run.folder import RunFolder, default_run_name
@@ -68,11 +72,18 @@ class LearnerNode(Node):
             description="seconds to wait for a sim's answer before failing", **fixed))
         self.declare_parameter("connect_timeout", 30.0, ParameterDescriptor(
             description="seconds to wait for the sim nodes at start", **fixed))
+        self.declare_parameter("key_file", "", ParameterDescriptor(
+            description="run key (0600 file): commands and resets are signed with it and "
+                        "only answers signed with it are used (empty: unsigned)", **fixed))
+        self.declare_parameter("resend_after", 0.5, ParameterDescriptor(
+            description="seconds without an answer before a command is sent again",
+            **fixed))
         self.declare_parameter("wait_for_recorder", False, ParameterDescriptor(
             description="wait (connect_timeout) until a recorder subscribes to every run "
                         "topic before the first step, so the record starts at step 0",
             **fixed))
-        self.cfg = self._read_config()
+        self.given, self.file_task = self._read_given_settings()
+        self.cfg: TrainConfig | None = None  # set by configure(), once the sims are known
         self.stats_pub = self.create_publisher(UpdateStats, LEARNER_STATS, STATS_QOS)
         self.policy_pub = self.create_publisher(PolicyCheckpoint, LEARNER_POLICY,
                                                 LATCHED_QOS)
@@ -80,25 +91,57 @@ class LearnerNode(Node):
     def param(self, name: str):
         return self.get_parameter(name).value
 
-    def _read_config(self) -> TrainConfig:
-        """Preset of the task, then config_file, then every parameter given on the command line."""
+    def _read_given_settings(self) -> tuple[dict, str | None]:
+        """The settings given as parameters, checked now (before waiting for any sim).
+
+        Every TrainConfig setting is declared unset: a value is "given" only when the command
+        line (or a launch file) sets it, so the task's preset, config_file and the sims'
+        EnvSpec fill the rest in configure(). Dynamic typing: "-p cost_limit:=25" arrives as
+        an int and build_config coerces it.
+        """
         docs = field_docs()
-        self.declare_parameter("task", DEFAULT_TASK, ParameterDescriptor(
-            description=docs["task"], read_only=True))
-        task = self.param("task")
-        config_file = self.param("config_file") or None
-        base = build_config(task, config_file)
-        values = {}
+        given = {}
         for name in CONFIG_FIELDS:
-            if name in ("task", "preset"):
+            if name == "preset":
                 continue
-            default = getattr(base, name)
-            default = list(default) if isinstance(default, tuple) else default
-            # dynamic typing: "-p cost_limit:=25" arrives as an int; build_config coerces.
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=docs.get(name, ""), read_only=True, dynamic_typing=True))
-            values[name] = self.param(name)
-        return build_config(task, config_file, values)
+            self.declare_parameter(name, None, ParameterDescriptor(
+                description=docs.get(name, ""), dynamic_typing=True))
+            if self.param(name) is not None:
+                given[name] = self.param(name)
+        config_file = self.param("config_file") or None
+        file_task = load_overrides(config_file).get("task") if config_file else None
+        # Bad values fail here, in one line, not after the connect timeout.
+        build_config(given.get("task") or file_task or DEFAULT_TASK, config_file, given)
+        return given, file_task
+
+    def configure(self, sim_task: str, sim_num_envs: int) -> TrainConfig:
+        """The run's settings: parameters, else config_file, else what the sims run.
+
+        Only a real conflict fails: a task or num_envs given (parameter or config_file)
+        that differs from the sims'. Afterwards each parameter holds the value in use
+        (``ros2 param get``) and none can be changed.
+        """
+        config_file = self.param("config_file") or None
+        file_layer = load_overrides(config_file) if config_file else {}
+        task = self.given.get("task") or self.file_task or sim_task
+        overrides = dict(self.given)
+        if "num_envs" not in overrides and "num_envs" not in file_layer:
+            overrides["num_envs"] = sim_num_envs
+        cfg = build_config(task, config_file, overrides)
+        for name, have in (("task", sim_task), ("num_envs", sim_num_envs)):
+            if getattr(cfg, name) != have:
+                source = "parameter" if name in self.given else f"config_file {config_file}"
+                raise SimMismatchError(
+                    f"the sims run {name}={have!r} but the learner's {source} sets "
+                    f"{name}={getattr(cfg, name)!r}: give the learner the sims' {name}, or "
+                    "leave it out so the learner takes it from the sims")
+        self.set_parameters([Parameter(name, value=list(v) if isinstance(v, tuple) else v)
+                             for name, v in cfg.to_dict().items()
+                             if name != "preset" and name in CONFIG_FIELDS])
+        self.add_on_set_parameters_callback(lambda _params: SetParametersResult(
+            successful=False, reason="training settings are fixed once the run starts"))
+        self.cfg = cfg
+        return cfg
 
     def publish_update(self, row: Metrics) -> None:
         self.stats_pub.publish(stats_msg(row))
@@ -144,15 +187,13 @@ def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -
 
 
 def run(node: LearnerNode) -> int:
-    cfg = node.cfg
+    signer = Signer.from_key_file(node.param("key_file") or None)
     env = RemoteVectorEnv(node, list(node.param("sim_namespaces")),
                           step_timeout=float(node.param("step_timeout")),
-                          connect_timeout=float(node.param("connect_timeout")))
+                          connect_timeout=float(node.param("connect_timeout")),
+                          signer=signer, resend_after=float(node.param("resend_after")))
     try:
-        if env.task != cfg.task or env.num_envs != cfg.num_envs:
-            raise SimMismatchError(
-                f"the sims run {env.task} with {env.num_envs} envs in total, but the learner "
-                f"is configured for {cfg.task} with num_envs={cfg.num_envs}")
+        cfg = node.configure(env.task, env.num_envs)
         if node.param("wait_for_recorder"):
             wait_for_recorder(node, env, float(node.param("connect_timeout")))
         return train_with(node, env, cfg)
@@ -175,6 +216,10 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
 
     run_training(trainer, folder, resume, extra_callbacks=[after_update])
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
+    rejected = sum(env.rejected.values())
+    if rejected or env.resent:
+        log.warn(f"answers rejected: {rejected} ({env.rejection_summary() or 'none'}); "
+                 f"commands sent again: {env.resent}; repeated answers dropped: {env.repeats}")
     return 0
 
 
@@ -190,7 +235,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "learner_node", __doc__, [
             "config_file", "run_dir", "resume", "sim_namespaces", "step_timeout",
-            "connect_timeout", "wait_for_recorder",
+            "connect_timeout", "key_file", "resend_after", "wait_for_recorder",
             *(k for k in CONFIG_FIELDS if k != "preset")]):
         return EXIT_OK
     # Our own signal handling: Ctrl-C / SIGTERM raise KeyboardInterrupt in the epoch loop while
@@ -219,6 +264,9 @@ def main(args: list[str] | None = None) -> int:
         code = EXIT_NO_RECORDER
     except (SimMismatchError, ConfigError, ValueError) as err:
         print(f"learner_node: error: {err}", file=sys.stderr, flush=True)
+        code = EXIT_USAGE
+    except ParameterException as err:  # a -p value rclpy refuses (type, range)
+        print(f"learner_node: error: {parameter_error(err)}", file=sys.stderr, flush=True)
         code = EXIT_USAGE
     except Exception:
         # Ctrl-C can land inside an rclpy call (publish, wait), which then fails on the

@@ -3,40 +3,55 @@
 Topics (relative to the node's namespace, /espo by default):
   sim/spec (EnvSpec, latched), sim/transitions (StepBatch), learner/command (CommandBatch, in),
   sim/reset (Reset service), /clock (sim time, never rewound), /diagnostics (rejections).
+A reset opens a session; only that session's commands step the sims (signed with key_file
+when one is given); a command sent again is answered again, never stepped twice.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from espo_ros.config_ranges import SEED_LIMIT
 from espo_ros.contract import (
     CLOCK,
+    COMMAND_BATCH_TYPE,
     DIAGNOSTICS,
     EXIT_IDLE,
     EXIT_OK,
     EXIT_USAGE,
     LEARNER_COMMAND,
+    RESET_TYPE,
+    SEED_MAX,
     SIM_RESET,
     SIM_SPEC,
     SIM_TRANSITIONS,
 )
 from espo_ros.envs.tasks import TASKS, task_spec
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.record.fields import f64, time_fields
+from espo_ros.protocol import (
+    COMMAND_SIGNED,
+    RESET_REQUEST_SIGNED,
+    RESET_RESPONSE_SIGNED,
+    Lease,
+    RateLimit,
+    Signer,
+)
+from espo_ros.record.fields import f64
 from espo_ros.ros.convert import check_command, spec_msg, step_to_msg
-from espo_ros.ros.node_help import print_help_if_asked
+from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 
 
@@ -48,6 +63,8 @@ class SimParams:
     env_index_offset: int
     publish_clock: bool
     idle_timeout: float
+    key_file: str
+    lease_timeout: float
 
 
 class SimNode(Node):
@@ -63,8 +80,15 @@ class SimNode(Node):
         self.sim_time_ns = 0
         self.dt_ns = round(self.env.dt * 1e9)
         self.rejected = 0
+        self.duplicates = 0
         self.clipped_total = 0
         self.last_seed = self.params.seed
+        # The session protocol (docs/ros.md): only the leased session steps this sim, signed
+        # under the run key when there is one; the last answer is kept for a re-sent command.
+        self.signer = Signer.from_key_file(self.params.key_file)
+        self.lease = Lease(round(self.params.lease_timeout * 1e9))
+        self.last_answer: StepBatch | None = None
+        self.report_limit = RateLimit(per_second=10)
         self.env.reset(self.params.seed)
 
         self.spec_pub = self.create_publisher(EnvSpec, SIM_SPEC, LATCHED_QOS)
@@ -74,7 +98,9 @@ class SimNode(Node):
                           if self.params.publish_clock else None)
         self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command, STEP_QOS)
         self.create_service(Reset, SIM_RESET, self.on_reset)
-        self.last_command_ns = self.get_clock().now().nanoseconds
+        # Idle time and leases on the steady clock: with use_sim_time the ROS clock is the
+        # sim's own /clock, which stands still exactly when no command comes.
+        self.last_command_ns = time.monotonic_ns()
         if self.params.idle_timeout > 0:
             self.create_timer(1.0, self.check_idle)
         self.publish_spec()
@@ -90,40 +116,80 @@ class SimNode(Node):
                 description=description, read_only=True, **ranges))
             return self.get_parameter(name).value
 
+        def seconds(value, name: str, note: str) -> float:
+            if (isinstance(value, bool) or not isinstance(value, (int, float))
+                    or not 0 <= value <= 1e9):  # NaN fails too
+                raise ValueError(f"parameter {name}:={value} is invalid; expected a number of "
+                                 f"seconds, 0 <= {name} <= 1e9" + (f" ({note})" if note else ""))
+            return float(value)
+
         task = declare("task", "SafetyHopperVelocity-v1",
                        f"safe task, one of: {', '.join(TASKS)}")
         num_envs = declare("num_envs", 8, "environments stepped per message",
                            integer_range=[IntegerRange(from_value=1, to_value=4096, step=1)])
-        seed = declare("seed", 0, "env i is seeded with seed + env_index_offset + i")
+        seed = declare("seed", 0, "env i is seeded with seed + env_index_offset + i",
+                       integer_range=[IntegerRange(from_value=0, to_value=SEED_LIMIT - 1,
+                                                   step=1)])
         offset = declare("env_index_offset", 0, "global index of this node's first env",
                          integer_range=[IntegerRange(from_value=0, to_value=1 << 30, step=1)])
         clock = declare("publish_clock", True, "publish /clock (only one sim should)")
-        idle = declare("idle_timeout", 0.0,
-                       "shut down after this many seconds without a command (0: never)",
-                       floating_point_range=[FloatingPointRange(
-                           from_value=0.0, to_value=1e9, step=0.0)])
+        # Dynamic typing for the two durations: "idle_timeout:=5" (an integer) means 5.0.
+        idle = seconds(declare("idle_timeout", 0.0,
+                               "shut down after this many seconds without a command (0: never)",
+                               floating_point_range=[FloatingPointRange(
+                                   from_value=0.0, to_value=1e9, step=0.0)],
+                               dynamic_typing=True), "idle_timeout", "0: never")
+        key_file = declare("key_file", "",
+                           "run key (0600 file): commands must be signed with it, answers "
+                           "are (empty: unsigned)")
+        lease = seconds(declare("lease_timeout", 10.0,
+                                "seconds without a message of its session before a lease ends "
+                                "and another learner may open one", floating_point_range=[
+                                    FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)],
+                                dynamic_typing=True), "lease_timeout", "")
         task_spec(task)  # unknown task: fail now, with the known names
         return SimParams(task, int(num_envs), int(seed), int(offset), bool(clock),
-                         float(idle))
+                         float(idle), str(key_file), float(lease))
 
     # ---------------------------------------------------------------- messages
     def publish_spec(self) -> None:
         self.spec_pub.publish(spec_msg(self.env, self.last_seed, self.sim_id, self.sim_time_ns))
 
-    def reject(self, reason: str, step_index: int) -> None:
+    def reject(self, reason: str, step_index: int, what: str = "command") -> None:
+        """Counts a rejected message; logs and reports it on /diagnostics (at most 10 a
+        second, so a flood of foreign messages cannot flood the log in turn)."""
         self.rejected += 1
-        self.get_logger().warn(f"rejected command for step {step_index}: {reason}")
-        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=f"{self.sim_id}: command",
+        if not self.report_limit.allow(time.monotonic()):
+            return
+        self.get_logger().warn(f"rejected {what} for step {step_index}: {reason}")
+        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=f"{self.sim_id}: {what}",
                                   message=reason, hardware_id=self.sim_id)
         status.values = [KeyValue(key="step_index", value=str(step_index)),
                          KeyValue(key="expected_step_index", value=str(self.next_step)),
-                         KeyValue(key="rejected_total", value=str(self.rejected))]
+                         KeyValue(key="rejected_total", value=str(self.rejected)),
+                         KeyValue(key="not_reported",
+                                  value=str(self.report_limit.suppressed))]
         diag = DiagnosticArray(status=[status])
         diag.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(diag)
 
     def on_command(self, msg: CommandBatch) -> None:
-        self.last_command_ns = self.get_clock().now().nanoseconds
+        # Cheapest checks first: a flood of foreign commands costs one comparison each.
+        if msg.session_id != self.lease.session:
+            self.reject(self.lease.refusal(msg.session_id), msg.step_index)
+            return
+        if not self.signer.verify(COMMAND_BATCH_TYPE, msg, COMMAND_SIGNED):
+            self.reject("bad MAC: not signed with this run's key (key_file)", msg.step_index)
+            return
+        now_ns = time.monotonic_ns()
+        self.lease.renew(now_ns)
+        self.last_command_ns = now_ns
+        if msg.step_index + 1 == self.next_step and self.last_answer is not None:
+            # The learner heard no answer and sent the command again: answer from the cache,
+            # never step twice.
+            self.duplicates += 1
+            self.step_pub.publish(self.last_answer)
+            return
         problem = check_command(msg, self.next_step, self.env.num_envs, self.env.act_dim)
         if problem is not None:
             self.reject(problem, msg.step_index)
@@ -134,28 +200,51 @@ class SimNode(Node):
         self.sim_time_ns += self.dt_ns
         if step.clipped_actions:
             self.clipped_total += step.clipped_actions
-        out = step_to_msg(step, msg.step_index, self.sim_id)
-        out.header.stamp = Time(**time_fields(self.sim_time_ns))
+        out = step_to_msg(step, msg.step_index, self.sim_id, self.sim_time_ns,
+                          self.lease.session, self.signer)
         self.next_step += 1
+        self.last_answer = out
         self.step_pub.publish(out)
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=out.header.stamp))
 
+    def reset_refusal(self, request: Reset.Request) -> str | None:
+        if not self.signer.verify(RESET_TYPE + "_Request", request, RESET_REQUEST_SIGNED):
+            return "bad MAC: the reset is not signed with this run's key (key_file)"
+        top = SEED_MAX - self.params.env_index_offset - self.env.num_envs
+        if not 0 <= request.seed <= top:
+            return (f"seed {request.seed} is invalid: expected 0 <= seed <= {top} (env i "
+                    f"gets seed + {self.params.env_index_offset} + i, an int64)")
+        return self.lease.open(request.session_id, request.learner_id, time.monotonic_ns())
+
     def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
         # simulation_interfaces-like "reset all": state resets, time and step index go on.
-        obs = self.env.reset(int(request.seed))
-        self.last_seed = int(request.seed)
-        self.publish_spec()
-        response.success = True
-        response.message = (f"reset {self.env.num_envs} envs with seed {request.seed} "
-                            f"(+ {self.params.env_index_offset} + i)")
+        response.session_id = request.session_id
         response.next_step_index = self.next_step
-        response.observations = f64(obs)
-        self.last_command_ns = self.get_clock().now().nanoseconds
+        refusal = self.reset_refusal(request)
+        if refusal is not None:
+            self.reject(refusal, self.next_step, what="reset")
+            response.success = False
+            response.message = refusal
+        else:
+            obs = self.env.reset(int(request.seed))
+            self.last_seed = int(request.seed)
+            self.last_answer = None  # a command from before the reset is not answered again
+            self.publish_spec()
+            response.success = True
+            response.message = (f"reset {self.env.num_envs} envs with seed {request.seed} "
+                                f"(+ {self.params.env_index_offset} + i) for session "
+                                f"{request.session_id:016x}")
+            response.observations = f64(obs)
+            self.last_command_ns = time.monotonic_ns()
+        response.mac = self.signer.sign(RESET_TYPE + "_Response", {
+            "session_id": response.session_id, "success": response.success,
+            "message": response.message, "next_step_index": response.next_step_index,
+            "observations": response.observations}, RESET_RESPONSE_SIGNED)["mac"]
         return response
 
     def check_idle(self) -> None:
-        idle = (self.get_clock().now().nanoseconds - self.last_command_ns) / 1e9
+        idle = (time.monotonic_ns() - self.last_command_ns) / 1e9
         if idle > self.params.idle_timeout:
             self.get_logger().error(
                 f"no command for {idle:.1f} s (idle_timeout {self.params.idle_timeout} s); "
@@ -163,10 +252,11 @@ class SimNode(Node):
             raise SystemExit(EXIT_IDLE)
 
     def destroy_node(self) -> None:
-        if self.rejected or self.clipped_total:
+        if self.rejected or self.clipped_total or self.duplicates:
             # Printed, not logged: after Ctrl-C the context (and /rosout) is already gone.
-            print(f"sim_node {self.sim_id}: rejected commands: {self.rejected}, clipped "
-                  f"action values: {self.clipped_total}", flush=True)
+            print(f"sim_node {self.sim_id}: rejected messages: {self.rejected}, commands "
+                  f"answered again: {self.duplicates}, clipped action values: "
+                  f"{self.clipped_total}", flush=True)
         self.env.close()
         super().destroy_node()
 
@@ -174,7 +264,8 @@ class SimNode(Node):
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "sim_node", __doc__, [
-            "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout"]):
+            "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout",
+            "key_file", "lease_timeout"]):
         return EXIT_OK
     rclpy.init(args=argv)
     code = EXIT_OK
@@ -188,6 +279,9 @@ def main(args: list[str] | None = None) -> int:
         code = int(exc.code or 0)
     except ValueError as err:  # bad parameter
         print(f"sim_node: error: {err}", file=sys.stderr)
+        code = EXIT_USAGE
+    except ParameterException as err:  # a -p value rclpy refuses (type, range)
+        print(f"sim_node: error: {parameter_error(err)}", file=sys.stderr)
         code = EXIT_USAGE
     finally:
         if node is not None:

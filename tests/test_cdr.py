@@ -28,6 +28,7 @@ from espo_ros.contract import (
     run_topics,
 )
 from espo_ros.envs.vector_env import VectorStep
+from espo_ros.protocol import COMMAND_SIGNED, STEP_SIGNED, Signer
 from espo_ros.record.cdr import CdrEncoder
 from espo_ros.record.fields import (
     clock_fields,
@@ -37,6 +38,7 @@ from espo_ros.record.fields import (
     stats_fields,
     step_fields,
 )
+from espo_ros.record.metadata import sequence_key
 from espo_ros.record.qos import qos_profiles_yaml
 
 pytestmark = pytest.mark.ros  # rclpy and Fast DDS are the oracles
@@ -86,6 +88,12 @@ def cases() -> list[tuple[str, str, dict[str, Any]]]:
                                              1_328_000_000)),
         ("step-no-finals", STEP_BATCH_TYPE, step_fields(a_step(rng, ()), 7, "/x", None)),
         ("command", COMMAND_BATCH_TYPE, command_fields(rng.normal(size=(4, 3)), 41)),
+        ("step-signed", STEP_BATCH_TYPE, Signer(bytes(32)).sign(STEP_BATCH_TYPE, step_fields(
+            a_step(rng, (2,)), 2**40 + 3, "/espo/sim_node", 5, session_id=2**64 - 5),
+            STEP_SIGNED)),
+        ("command-signed", COMMAND_BATCH_TYPE, Signer(bytes(32)).sign(
+            COMMAND_BATCH_TYPE, command_fields(rng.normal(size=(2, 5)), 2**40 + 3, 9,
+                                               session_id=2**64 - 5), COMMAND_SIGNED)),
         ("stats", UPDATE_STATS_TYPE, stats_fields(a_row(5))),
         ("policy", POLICY_CHECKPOINT_TYPE,
          policy_fields(5, "espo-safetensors-v1", rng.bytes(30_001), 1_700_000_000_123_456_789)),
@@ -168,7 +176,8 @@ def test_bytes_equal_what_fast_dds_delivers_and_type_hashes_match(encoder, rclpy
 
 
 def test_unknown_field_and_defaults(encoder) -> None:
-    with pytest.raises(ValueError, match="no field.*bogus.*its fields: header, step_index"):
+    with pytest.raises(ValueError,
+                       match="no field.*bogus.*its fields: header, session_id, step_index"):
         encoder.encode(COMMAND_BATCH_TYPE, {"bogus": 1})
     # numpy arrays are as good as array.array buffers; left-out fields are zero / empty.
     data = encoder.encode(COMMAND_BATCH_TYPE, {"actions": np.arange(3.0), "num_envs": 1})
@@ -233,3 +242,16 @@ def test_recorded_inprocess_run_imports_no_rclpy_and_decodes(tmp_path: Path, enc
         assert channel.metadata["offered_qos_profiles"] == qos_profiles_yaml([topic.qos])
         assert channel.metadata["topic_type_hash"] == encoder.type_hash(topic.type_name)
         assert summary.schemas[channel.schema_id].name == topic.type_name
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c[1] in (STEP_BATCH_TYPE,
+                                                              COMMAND_BATCH_TYPE)],
+                         ids=lambda c: c[0])
+def test_sequence_key_reads_session_and_step_index_from_the_bytes(case, encoder,
+                                                                  rclpy_side) -> None:
+    """The recorder's by-offset read of (session_id, step_index) from both encoders' bytes."""
+    serialize, _, to_msg = rclpy_side
+    _, type_name, fields = case
+    want = (fields.get("session_id", 0), fields.get("step_index", 0))
+    assert sequence_key(type_name, encoder.encode(type_name, fields)) == want
+    assert sequence_key(type_name, serialize(to_msg(message_class(type_name), fields))) == want

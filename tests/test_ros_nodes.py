@@ -106,6 +106,20 @@ def test_ros_mode_equals_inprocess(tmp_path: Path, sim_nodes: int) -> None:
         read_progress(tmp_path / "local" / "progress.csv")
 
 
+def call_reset(node, ns: str, seed: int, session: int):
+    from espo_msgs.srv import Reset
+
+    client = node.create_client(Reset, f"{ns}/sim/reset")
+    assert client.wait_for_service(timeout_sec=20)
+    future = client.call_async(Reset.Request(seed=seed, session_id=session,
+                                             learner_id="/test/probe"))
+    deadline = time.monotonic() + 20
+    while not future.done():
+        assert time.monotonic() < deadline, "no answer to reset"
+        time.sleep(0.01)
+    return future.result()
+
+
 def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_path) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from espo_msgs.msg import CommandBatch
@@ -121,30 +135,43 @@ def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_pa
 
     ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     pub = ros_node.create_publisher(CommandBatch, "/t_bad/learner/command", STEP_QOS)
-    sim = procs(sim_cmd("/t_bad", 4))
+    sim = procs(sim_cmd("/t_bad", 4, "-p", "lease_timeout:=2.0"))
     sim.wait_for("ready", timeout=60)
+    bad_seed = call_reset(ros_node, "/t_bad", -1, 5)
+    assert not bad_seed.success and "seed -1 is invalid: expected 0 <= seed" in bad_seed.message
+    assert call_reset(ros_node, "/t_bad", 0, 5).success  # opens session 5
     deadline = time.monotonic() + 20
     while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
         time.sleep(0.05)
     act_dim = 3  # Hopper
     bad = [
-        CommandBatch(step_index=7, num_envs=4, act_dim=act_dim, actions=[0.0] * 12),
-        CommandBatch(step_index=0, num_envs=4, act_dim=act_dim, actions=[0.0] * 5),
-        CommandBatch(step_index=0, num_envs=4, act_dim=act_dim,
+        CommandBatch(session_id=5, step_index=7, num_envs=4, act_dim=act_dim,
+                     actions=[0.0] * 12),
+        CommandBatch(session_id=5, step_index=0, num_envs=4, act_dim=act_dim,
+                     actions=[0.0] * 5),
+        CommandBatch(session_id=5, step_index=0, num_envs=4, act_dim=act_dim,
                      actions=[0.0] * 11 + [math.nan]),
+        CommandBatch(session_id=6, step_index=0, num_envs=4, act_dim=act_dim,
+                     actions=[0.0] * 12),
     ]
     for msg in bad:
         pub.publish(msg)
     deadline = time.monotonic() + 20
-    while len(diagnostics) < 3 and time.monotonic() < deadline:
+    while len(diagnostics) < 5 and time.monotonic() < deadline:
         time.sleep(0.05)
     with lock:
-        assert len(diagnostics) == 3, diagnostics
-        assert "wrong step index 7: expected 0" in diagnostics[0]
-        assert "wrong length 5" in diagnostics[1] and "expected" in diagnostics[1]
-        assert "non-finite" in diagnostics[2]
+        assert len(diagnostics) == 5, diagnostics
+        assert "seed -1 is invalid" in diagnostics[0]
+        assert "wrong step index 7: expected 0" in diagnostics[1]
+        assert "wrong length 5" in diagnostics[2] and "expected" in diagnostics[2]
+        assert "non-finite" in diagnostics[3]
+        assert "session 0000000000000006 is not this sim's" in diagnostics[4]
     sim.wait_for("rejected command for step 7", timeout=10)
-    # The same sim then serves a real learner to the end.
+    # Another learner cannot take the leased sim over ...
+    taken = call_reset(ros_node, "/t_bad", 0, 7)
+    assert not taken.success and "leased to session 0000000000000005" in taken.message
+    # ... but once the lease lapses (2 s without a message), a real learner opens its own
+    # session (it asks again while the sim is leased) and trains to the end.
     learner = procs(learner_cmd("/t_bad", tmp_path, 4, 2))
     assert learner.wait(timeout=180) == 0, learner.output
     assert len(read_progress(tmp_path / "progress.csv")) == 2

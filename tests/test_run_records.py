@@ -92,15 +92,32 @@ def test_inprocess_record_has_the_bytes_and_channels_of_a_ros_record(recorded_ru
 
     Byte for byte but alignment padding, which CDR leaves unspecified: Fast DDS reuses its
     payload buffers without clearing them, so a ROS record's padding may hold stale bytes
-    where ours are zero; everything else, stamps (sim time) included, is identical."""
+    where ours are zero; everything else, stamps (sim time) included, is identical once the
+    ROS record's session fields are taken out (an in-process run has no session)."""
+    from espo_msgs.msg import CommandBatch, StepBatch
+    from rclpy.serialization import deserialize_message, serialize_message
+
     def raw(path: Path, topic: str) -> list[bytes]:
         return [data for *_, data in iter_messages(path, [topic])]
 
+    def outside_session(data: bytes, cls: type) -> bytes:
+        """A ROS-mode message as an in-process run has it: no session, no MAC, and for a
+        command no stamp (the learner stamps its commands with its wall clock)."""
+        msg = deserialize_message(data, cls)
+        assert msg.session_id != 0 and len(msg.mac) == 32  # espo train signs its session
+        msg.session_id, msg.mac = 0, []
+        if cls is CommandBatch:
+            assert msg.header.stamp.sec > 0
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+        return serialize_message(msg)
+
     ros, local = recorded_runs["ros"], recorded_runs["inprocess"]
-    for topic in ("/espo/learner/command", "/espo/sim/transitions"):
+    for topic, cls in (("/espo/learner/command", CommandBatch),
+                       ("/espo/sim/transitions", StepBatch)):
         theirs, ours = raw(ros, topic), raw(local, topic)
         assert len(theirs) == len(ours) == 360, topic
         for a, b in zip(theirs, ours):
+            a = outside_session(a, cls)[:len(b)]  # rclpy's buffer may have a longer tail
             assert len(a) == len(b) and all(b[i] == 0 for i in range(len(a)) if a[i] != b[i])
     stamps = {mode: [(m.header.stamp.sec, m.header.stamp.nanosec)
                      for m in decoded(path)["/espo/sim/transitions"]]

@@ -68,8 +68,11 @@ def f64(values: Any) -> array.array:
 
 
 def step_fields(step: VectorStep, step_index: int, sim_id: str,
-                stamp_ns: int | None = None) -> Fields:
-    """StepBatch: one vector step of all envs of a sim (final observations sorted by env)."""
+                stamp_ns: int | None = None, session_id: int = 0) -> Fields:
+    """StepBatch: one vector step of all envs of a sim (final observations sorted by env).
+
+    ``session_id`` 0: outside any session (an in-process record); the ``mac`` is left empty
+    (espo_ros.protocol.Signer.sign sets it)."""
     num_envs, obs_dim = step.observations.shape
     ids = sorted(step.final_observations)
     finals = array.array("d")
@@ -77,7 +80,8 @@ def step_fields(step: VectorStep, step_index: int, sim_id: str,
         finals.frombytes(np.ascontiguousarray(step.final_observations[i],
                                               dtype=np.float64).tobytes())
     fields = {
-        "sim_id": sim_id, "step_index": int(step_index), "num_envs": num_envs,
+        "session_id": int(session_id), "sim_id": sim_id, "step_index": int(step_index),
+        "num_envs": num_envs,
         "obs_dim": obs_dim, "observations": f64(step.observations),
         "rewards": f64(step.rewards), "costs": f64(step.costs),
         "terminated": step.terminated.tolist(), "truncated": step.truncated.tolist(),
@@ -88,11 +92,12 @@ def step_fields(step: VectorStep, step_index: int, sim_id: str,
 
 
 def command_fields(actions: np.ndarray, step_index: int,
-                   stamp_ns: int | None = None) -> Fields:
-    """CommandBatch: the actions (num_envs x act_dim) for step ``step_index``."""
+                   stamp_ns: int | None = None, session_id: int = 0) -> Fields:
+    """CommandBatch: the actions (num_envs x act_dim) for step ``step_index`` (session and
+    mac as for :func:`step_fields`)."""
     num_envs, act_dim = actions.shape
-    fields = {"step_index": int(step_index), "num_envs": num_envs, "act_dim": act_dim,
-              "actions": f64(actions)}
+    fields = {"session_id": int(session_id), "step_index": int(step_index),
+              "num_envs": num_envs, "act_dim": act_dim, "actions": f64(actions)}
     return fields if stamp_ns is None else _stamped(fields, stamp_ns)
 
 

@@ -102,20 +102,30 @@ def _read_string_end(data: bytes, offset: int) -> int:
 def sequence_number(type_name: str, data: bytes) -> int | None:
     """step_index (StepBatch, CommandBatch) or epoch (UpdateStats), from the raw CDR bytes.
 
-    Reading two fields by offset is far cheaper than deserialising every message. Layout
+    Reading a field by offset is far cheaper than deserialising every message. Layout
     after the 4-byte encapsulation header (CDR alignment counts from there): Header (stamp:
-    2 x 4 bytes, frame_id: uint32 length + bytes), StepBatch's sim_id string, then the uint64
-    step_index (aligned to 8) or UpdateStats' uint32 epoch.
+    2 x 4 bytes, frame_id: uint32 length + bytes), the uint64 session_id (aligned to 8),
+    StepBatch's sim_id string, then the uint64 step_index (aligned to 8); UpdateStats' uint32
+    epoch follows the header.
     """
+    return sequence_key(type_name, data)[1]
+
+
+def sequence_key(type_name: str, data: bytes) -> tuple[int, int | None]:
+    """(session_id, sequence number) of a message's raw CDR bytes; session 0 where the type
+    has none (UpdateStats) and (0, None) for other types. See :func:`sequence_number`."""
     if not type_name.startswith("espo_msgs/msg/"):
-        return None
+        return 0, None
     offset = _read_string_end(data, 8)  # after stamp (8 bytes): frame_id
+    if type_name.endswith("UpdateStats"):
+        offset = (offset + 3) & ~3
+        return 0, struct.unpack_from("<I", data, 4 + offset)[0]
+    if not type_name.endswith(("StepBatch", "CommandBatch")):
+        return 0, None
+    offset = (offset + 7) & ~7
+    (session,) = struct.unpack_from("<Q", data, 4 + offset)
+    offset += 8
     if type_name.endswith("StepBatch"):
         offset = _read_string_end(data, offset)  # sim_id
-    elif type_name.endswith("UpdateStats"):
-        offset = (offset + 3) & ~3
-        return struct.unpack_from("<I", data, 4 + offset)[0]
-    elif not type_name.endswith("CommandBatch"):
-        return None
     offset = (offset + 7) & ~7
-    return struct.unpack_from("<Q", data, 4 + offset)[0]
+    return session, struct.unpack_from("<Q", data, 4 + offset)[0]

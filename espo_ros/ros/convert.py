@@ -14,7 +14,9 @@ from typing import Any, TypeVar
 import numpy as np
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch, UpdateStats
 
+from espo_ros.contract import COMMAND_BATCH_TYPE, STEP_BATCH_TYPE
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
+from espo_ros.protocol import COMMAND_SIGNED, NO_SESSION, STEP_SIGNED, Signer
 from espo_ros.record.fields import (  # noqa: F401 - f64 is the nodes' helper too
     command_fields,
     f64,
@@ -51,8 +53,12 @@ def to_msg(cls: type[M], fields: Mapping[str, Any]) -> M:
     return cls(**fields)
 
 
-def step_to_msg(step: VectorStep, step_index: int, sim_id: str) -> StepBatch:
-    return to_msg(StepBatch, step_fields(step, step_index, sim_id))
+def step_to_msg(step: VectorStep, step_index: int, sim_id: str, stamp_ns: int | None = None,
+                session_id: int = NO_SESSION, signer: Signer | None = None) -> StepBatch:
+    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id)
+    if signer is not None and signer.enabled:
+        signer.sign(STEP_BATCH_TYPE, fields, STEP_SIGNED)
+    return to_msg(StepBatch, fields)
 
 
 def msg_to_step(msg: StepBatch) -> VectorStep:
@@ -71,8 +77,12 @@ def msg_to_step(msg: StepBatch) -> VectorStep:
     )
 
 
-def command_msg(actions: np.ndarray, step_index: int) -> CommandBatch:
-    return to_msg(CommandBatch, command_fields(actions, step_index))
+def command_msg(actions: np.ndarray, step_index: int, stamp_ns: int | None = None,
+                session_id: int = NO_SESSION, signer: Signer | None = None) -> CommandBatch:
+    fields = command_fields(actions, step_index, stamp_ns, session_id)
+    if signer is not None and signer.enabled:
+        signer.sign(COMMAND_BATCH_TYPE, fields, COMMAND_SIGNED)
+    return to_msg(CommandBatch, fields)
 
 
 def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = None) -> EnvSpec:
@@ -95,6 +105,46 @@ def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
     if not np.all(np.isfinite(actions)):
         bad = int(np.count_nonzero(~np.isfinite(actions)))
         return f"{bad} non-finite action value(s) (NaN or inf): expected finite numbers"
+    return None
+
+
+def check_answer(msg: StepBatch, spec: Mapping[str, Any], session_id: int,
+                 step_index: int, signer: Signer) -> tuple[str, str] | None:
+    """Why an answer must not be trained on, as (kind, message), or None.
+
+    It must be of this session, from the sim of ``spec``, for the step asked for, signed
+    under the run key, of the sim's shapes, with finite values, costs >= 0 and valid
+    final-observation ids. Cheapest checks first."""
+    if msg.session_id != session_id:
+        return "session", (f"session {msg.session_id:016x} is not this learner's "
+                           f"({session_id:016x})")
+    if msg.sim_id != spec["sim_id"]:
+        return "sim_id", (f"sim_id {msg.sim_id!r} is not the sim of this namespace "
+                          f"({spec['sim_id']!r})")
+    if msg.step_index != step_index:
+        return "step_index", (f"step index {msg.step_index} was not asked for (expected "
+                              f"{step_index})")
+    if not signer.verify(STEP_BATCH_TYPE, msg, STEP_SIGNED):
+        return "mac", "bad MAC: not signed with this run's key (key_file)"
+    n, d = spec["num_envs"], spec["obs_dim"]
+    if msg.num_envs != n or msg.obs_dim != d:
+        return "shape", (f"wrong shape num_envs={msg.num_envs} obs_dim={msg.obs_dim}: "
+                         f"expected num_envs={n} obs_dim={d}")
+    lengths = {"observations": n * d, "rewards": n, "costs": n, "terminated": n,
+               "truncated": n, "final_observations": len(msg.final_env_ids) * d}
+    for name, want in lengths.items():
+        if len(getattr(msg, name)) != want:
+            return "length", f"wrong length {len(getattr(msg, name))} of {name}: expected {want}"
+    for name in ("observations", "rewards", "costs", "final_observations"):
+        values = np.frombuffer(getattr(msg, name), dtype=np.float64)
+        if not np.all(np.isfinite(values)):
+            return "non-finite", f"non-finite {name} (NaN or inf): expected finite numbers"
+    if np.any(np.frombuffer(msg.costs, dtype=np.float64) < 0):
+        return "negative cost", "negative cost: expected costs >= 0"
+    ids = list(msg.final_env_ids)
+    if ids != sorted(set(ids)) or (ids and ids[-1] >= n):
+        return "final_env_ids", (f"final_env_ids {ids[:8]} are not distinct sorted env ids "
+                                 f"below {n}")
     return None
 
 

@@ -5,6 +5,13 @@ step k goes to every sim, and ``step`` returns once each has answered step k, ma
 step index (never by time). Every wait has a timeout and raises SimTimeoutError naming the
 sim and the step.
 
+The session protocol (docs/ros.md): ``reset`` opens a session (a random 64-bit id) with every
+sim; commands carry it and, with a run key, a MAC. Every answer is checked (session, sim,
+the step asked for, MAC, shapes, finite values) before it is used; anything else is counted
+and reported on /diagnostics, never trained on. A command that got no answer within
+``resend_after`` is sent again (the sim answers a repeated command from its cache), so a lost
+or displaced message delays a step instead of ending the run.
+
 The StepBatch answers are taken by the thread that calls ``step`` (its own wait set), not by
 the executor: one thread hop, and the executor's Python wait-set rebuild, fewer per step.
 """
@@ -13,16 +20,36 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rclpy.node import Node
 
-from espo_ros.contract import LEARNER_COMMAND, SIM_RESET, SIM_SPEC, SIM_TRANSITIONS, in_namespace
+from espo_ros.contract import (
+    DIAGNOSTICS,
+    LEARNER_COMMAND,
+    RESET_TYPE,
+    SIM_RESET,
+    SIM_SPEC,
+    SIM_TRANSITIONS,
+    STEP_BATCH_TYPE,
+    in_namespace,
+)
 from espo_ros.envs.vector_env import VectorStep
-from espo_ros.ros.convert import command_msg, msg_to_step, spec_to_dict
-from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
+from espo_ros.protocol import (
+    LEASED,
+    RESET_REQUEST_SIGNED,
+    RESET_RESPONSE_SIGNED,
+    STEP_SIGNED,
+    RateLimit,
+    Signer,
+    new_session_id,
+)
+from espo_ros.ros.convert import check_answer, command_msg, msg_to_step, spec_to_dict
+from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 from espo_ros.ros.taker import SubscriptionTaker
 
 
@@ -43,8 +70,11 @@ class _SimLink:
         self.namespace = ns or "/"
         self.cond = cond
         self.spec: dict | None = None
-        self.answers: dict[int, StepBatch] = {}
+        self.answer: StepBatch | None = None  # the valid answer to the command of next_step
         self.next_step = 0
+        self.command: CommandBatch | None = None  # the command of next_step, for re-sending
+        self.sent_at = 0.0
+        self.sent_count = 0
         self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
                                                  STEP_QOS)
         node.create_subscription(EnvSpec, in_namespace(ns, SIM_SPEC), self._on_spec,
@@ -57,19 +87,41 @@ class _SimLink:
             self.spec = spec_to_dict(msg)
             self.cond.notify_all()
 
-    def take_all(self) -> None:
-        """Moves every StepBatch that has arrived into ``answers`` (never blocks)."""
+    def take_all(self, env: RemoteVectorEnv) -> None:
+        """Takes every StepBatch that has arrived (never blocks): keeps the valid answer to
+        ``next_step``, drops a genuine repeat (the sim answering a re-sent command again),
+        and has ``env`` count and report everything else."""
         for msg in SubscriptionTaker.take_all(self.step_sub):
-            self.answers[msg.step_index] = msg
+            problem = check_answer(msg, self.spec, env.session_id, self.next_step, env.signer)
+            if problem is None:
+                if self.answer is None:
+                    self.answer = msg
+                else:
+                    env.repeats += 1
+            elif (problem[0] == "step_index" and msg.step_index < self.next_step
+                  and env.signer.verify(STEP_BATCH_TYPE, msg, STEP_SIGNED)):
+                env.repeats += 1  # an earlier step of this session, answered again
+            else:
+                env.reject(self, msg, problem)
 
 
 class RemoteVectorEnv:
     """The envs of K sim nodes as one vector env (env order: sim by sim, by env offset)."""
 
     def __init__(self, node: Node, namespaces: list[str], step_timeout: float = 10.0,
-                 connect_timeout: float = 30.0):
+                 connect_timeout: float = 30.0, signer: Signer | None = None,
+                 resend_after: float = 0.5):
         self.node = node
         self.step_timeout = step_timeout
+        self.resend_after = resend_after
+        self.signer = signer or Signer(None)
+        self.session_id = new_session_id()
+        self.learner_id = node.get_fully_qualified_name()
+        self.rejected: Counter[str] = Counter()  # by reason, without the numbers in it
+        self.repeats = 0
+        self.resent = 0
+        self.report_limit = RateLimit(per_second=10)
+        self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.cond = threading.Condition()
         self.taker = SubscriptionTaker(node)
         self.links = [_SimLink(node, ns, self.cond, self.taker) for ns in namespaces]
@@ -131,55 +183,126 @@ class RemoteVectorEnv:
                                for link in self.links),
                    timeout, "sim node(s) not subscribed to their command topic")
 
+    def _reset_request(self, seed: int) -> Reset.Request:
+        request = Reset.Request(seed=int(seed), session_id=self.session_id,
+                                learner_id=self.learner_id)
+        request.mac = self.signer.sign(RESET_TYPE + "_Request", {
+            "session_id": self.session_id, "learner_id": self.learner_id,
+            "seed": int(seed)}, RESET_REQUEST_SIGNED)["mac"]
+        return request
+
+    def _checked_reset(self, link: _SimLink, result: Reset.Response) -> Reset.Response:
+        if not self.signer.verify(RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED):
+            raise SimMismatchError(f"the reset answer of sim {link.namespace} is not signed "
+                                   "with this run's key: is the sim started with the same "
+                                   "key_file?")
+        if not result.success:
+            raise SimMismatchError(f"sim {link.namespace} refused reset: {result.message}")
+        if result.session_id != self.session_id:
+            raise SimMismatchError(f"sim {link.namespace} answered reset for session "
+                                   f"{result.session_id:016x}, not {self.session_id:016x}")
+        if len(result.observations) != link.spec["num_envs"] * self.obs_dim:
+            raise SimMismatchError(f"sim {link.namespace} answered reset with "
+                                   f"{len(result.observations)} observation values: "
+                                   f"expected {link.spec['num_envs'] * self.obs_dim}")
+        return result
+
     def reset(self, seed: int) -> np.ndarray:
+        """Opens (or renews) this learner's session with every sim, resetting its envs.
+
+        A sim still leased to another session (a learner that just stopped, until its lease
+        lapses) is asked again every 0.5 s until the step timeout."""
         obs = np.zeros((self.num_envs, self.obs_dim))
-        futures = []
+        deadline = time.monotonic() + self.step_timeout
         for link in self.links:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
                 raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
                                       f"within {self.step_timeout:g} s")
-            futures.append(link.reset_client.call_async(Reset.Request(seed=int(seed))))
-        deadline = time.monotonic() + self.step_timeout
-        for link, future, sl in zip(self.links, futures, self._slices):
-            while not future.done():
-                if time.monotonic() > deadline:
-                    raise SimTimeoutError(f"sim {link.namespace} did not answer reset within "
-                                          f"{self.step_timeout:g} s")
-                time.sleep(0.001)
-            result = future.result()
-            if not result.success:
-                raise SimMismatchError(f"sim {link.namespace} refused reset: {result.message}")
+        calls = {id(link): link.reset_client.call_async(self._reset_request(seed))
+                 for link in self.links}
+        for link, sl in zip(self.links, self._slices):
+            while True:
+                future = calls[id(link)]
+                while not future.done():
+                    if time.monotonic() > deadline:
+                        raise SimTimeoutError(f"sim {link.namespace} did not answer reset "
+                                              f"within {self.step_timeout:g} s")
+                    time.sleep(0.001)
+                result = future.result()
+                if (result.success or not result.message.startswith(LEASED)
+                        or time.monotonic() + 0.5 > deadline):
+                    break
+                time.sleep(0.5)
+                calls[id(link)] = link.reset_client.call_async(self._reset_request(seed))
+            result = self._checked_reset(link, result)
             link.next_step = int(result.next_step_index)
+            link.command = None
             with self.cond:
-                link.take_all()
-                link.answers.clear()
+                link.take_all(self)  # answers from before the reset: repeats or foreign
+                link.answer = None
             obs[sl] = np.frombuffer(result.observations, dtype=np.float64).reshape(
                 -1, self.obs_dim)
         return obs
 
+    def reject(self, link: _SimLink, msg: StepBatch, problem: tuple[str, str]) -> None:
+        """Counts an answer that is not used and reports it (at most 10 a second)."""
+        kind, problem = problem
+        self.rejected[kind] += 1
+        if not self.report_limit.allow(time.monotonic()):
+            return
+        name = f"{self.learner_id}: answers of {link.namespace}"
+        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=name, message=problem,
+                                  hardware_id=self.learner_id)
+        status.values = [KeyValue(key="step_index", value=str(msg.step_index)),
+                         KeyValue(key="expected_step_index", value=str(link.next_step)),
+                         KeyValue(key="rejected_total", value=str(sum(self.rejected.values()))),
+                         KeyValue(key="not_reported", value=str(self.report_limit.suppressed))]
+        diag = DiagnosticArray(status=[status])
+        diag.header.stamp = self.node.get_clock().now().to_msg()
+        self.diag_pub.publish(diag)
+
+    def _send(self, link: _SimLink) -> None:
+        link.command_pub.publish(link.command)
+        link.sent_at = time.monotonic()
+        link.sent_count += 1
+
+    def _gone(self, link: _SimLink) -> bool:
+        """Whether the sim node of ``link`` has left the ROS graph."""
+        ns, _, name = link.spec["sim_id"].rpartition("/")
+        return (name, ns or "/") not in self.node.get_node_names_and_namespaces()
+
     def step(self, actions: np.ndarray) -> VectorStep:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
+        stamp = self.node.get_clock().now().nanoseconds
         for link, sl in zip(self.links, self._slices):
-            link.command_pub.publish(command_msg(actions[sl], link.next_step))
-        pending = [link for link in self.links if link.next_step not in link.answers]
+            link.command = command_msg(actions[sl], link.next_step, stamp, self.session_id,
+                                       self.signer)
+            link.answer = None
+            link.sent_count = 0
+            self._send(link)
+        pending = list(self.links)
         deadline = time.monotonic() + self.step_timeout
         while pending:
             for link in pending:
-                link.take_all()
-            pending = [link for link in pending if link.next_step not in link.answers]
+                link.take_all(self)
+            pending = [link for link in pending if link.answer is None]
             if not pending:
                 break
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
-                names = ", ".join(f"{link.namespace} (step {link.next_step})" for link in pending)
-                raise SimTimeoutError(
-                    f"sim node(s) stopped answering: {names} gave no StepBatch within the "
-                    f"step timeout of {self.step_timeout:g} s")
+                raise SimTimeoutError(self._silence_message(pending))
+            for link in pending:
+                if now - link.sent_at >= self.resend_after:
+                    self.resent += 1
+                    self._send(link)
             # Short slices: a SIGINT is seen within 0.1 s (the wait itself is event-driven).
-            self.taker.wait([link.step_sub for link in pending], min(left, 0.1))
-        msgs = [link.answers.pop(link.next_step) for link in self.links]
+            self.taker.wait([link.step_sub for link in pending],
+                            min(left, self.resend_after, 0.1))
+        msgs = [link.answer for link in self.links]
         for link in self.links:
             link.next_step += 1
+            link.answer = None
         if len(msgs) == 1:
             return msg_to_step(msgs[0])
         parts = [msg_to_step(m) for m in msgs]
@@ -194,6 +317,23 @@ class RemoteVectorEnv:
             truncated=np.concatenate([p.truncated for p in parts]),
             final_observations=finals,
             clipped_actions=sum(p.clipped_actions for p in parts))
+
+    def _silence_message(self, pending: list[_SimLink]) -> str:
+        parts = []
+        for link in pending:
+            state = ("its node has left the ROS graph" if self._gone(link) else
+                     "its node is still on the ROS graph: overloaded, or refusing this "
+                     "learner's messages (see /diagnostics)")
+            parts.append(f"{link.namespace} gave no valid answer for step {link.next_step} "
+                         f"to {link.sent_count} sends ({state})")
+        rejected = sum(self.rejected.values())
+        extra = (f"; {rejected} answers rejected so far ({self.rejection_summary()})"
+                 if rejected else "")
+        return (f"sim node(s) stopped answering within the step timeout of "
+                f"{self.step_timeout:g} s: {'; '.join(parts)}{extra}")
+
+    def rejection_summary(self) -> str:
+        return ", ".join(f"{reason}: {count}" for reason, count in self.rejected.most_common())
 
     def close(self) -> None:
         self.taker.close()

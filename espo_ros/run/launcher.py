@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,7 @@ from espo_ros.contract import (
     EXIT_SIM_TIMEOUT,
     RECORDING_REPORT,
 )
+from espo_ros.protocol import write_key_file
 from espo_ros.record.metadata import run_metadata
 from espo_ros.record.reader import inspect
 from espo_ros.run.children import (
@@ -97,22 +100,27 @@ def ros_list(values: list[str]) -> str:
 
 
 def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
-                publish_clock: bool) -> list[str]:
+                publish_clock: bool, key_file: Path | None = None) -> list[str]:
     return [*executable("sim_node"), "--ros-args", "-r", f"__ns:={namespace}",
             "-p", f"task:={cfg.task}", "-p", f"num_envs:={num_envs}",
             "-p", f"seed:={cfg.seed}", "-p", f"env_index_offset:={offset}",
             "-p", f"publish_clock:={'true' if publish_clock else 'false'}",
-            "-p", "idle_timeout:=600.0"]
+            "-p", "idle_timeout:=600.0", *key_parameter(key_file)]
+
+
+def key_parameter(key_file: Path | None) -> list[str]:
+    return ["-p", f"key_file:={key_file}"] if key_file is not None else []
 
 
 def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
                     step_timeout: float, resume: str | Path | None,
-                    wait_for_recorder: bool = False) -> list[str]:
+                    wait_for_recorder: bool = False, key_file: Path | None = None) -> list[str]:
     cmd = [*executable("learner_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
            "-p", f"config_file:={config_file}", "-p", f"run_dir:={run_dir}",
            "-p", f"sim_namespaces:={ros_list(namespaces)}",
            "-p", f"step_timeout:={float(step_timeout)}",
-           "-p", f"wait_for_recorder:={'true' if wait_for_recorder else 'false'}"]
+           "-p", f"wait_for_recorder:={'true' if wait_for_recorder else 'false'}",
+           *key_parameter(key_file)]
     if resume:
         cmd += ["-p", f"resume:={resolve_checkpoint(resume)}"]
     return cmd
@@ -211,18 +219,22 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
     env["ROS_DOMAIN_ID"] = str(domain.domain)
     if domain.warning:
         print(domain.warning, file=sys.stderr, flush=True)
+    # The run key: a fresh one per launch, in a folder only this user can enter, gone after.
+    key_dir = Path(tempfile.mkdtemp(prefix="espo-key-"))
+    key_file = write_key_file(key_dir / "run.key")
     try:
         with StopSignals() as signals:
             return _launch(cfg, run_dir, resume, layout, record, step_timeout, recording_path,
-                           recorder_stall_timeout, env, signals)
+                           recorder_stall_timeout, env, signals, key_file)
     finally:
         domain.release()
+        shutil.rmtree(key_dir, ignore_errors=True)
 
 
 def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             layout: list[tuple[int, int]], record: bool, step_timeout: float,
             recording_path: Path | None, stall_timeout: float, env: dict[str, str],
-            signals: StopSignals) -> int:
+            signals: StopSignals, key_file: Path | None = None) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     namespaces = sim_namespaces(len(layout))
     config_file = run_dir / "train_config.yaml"
@@ -250,7 +262,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
     outcome = Outcome(EXIT_OK)
     try:
         for k, ((n, offset), ns) in enumerate(zip(layout, namespaces)):
-            sims.append(start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0),
+            sims.append(start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0,
+                                                            key_file),
                               new_log_path(run_dir, f"sim{k}.log")))
         if record:
             path = Path(recording_path or new_recording_path(run_dir)).resolve()
@@ -266,7 +279,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         if signals.first is None:
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
-                wait_for_recorder=record), None)
+                wait_for_recorder=record, key_file=key_file), None)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
         else:
             outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)

@@ -1,5 +1,6 @@
 # One vector step of all envs of a sim node (sim/transitions); matched by step_index.
 std_msgs/Header header           # stamp = sim time after the step
+uint64 session_id                # session of the command this step answers (0: none)
 string sim_id                    # id of the sim node that produced the step
 uint64 step_index                # index of the command this step answers
 uint32 num_envs                  # number of environments
@@ -12,3 +13,4 @@ bool[] truncated                 # episode ended by the time limit (len num_envs
 uint32[] final_env_ids           # envs that just reset (auto-reset)
 float64[] final_observations     # their last observations, len(final_env_ids)*obs_dim
 uint32 clipped_actions           # number of action entries clipped to the bounds
+uint8[] mac                      # HMAC-SHA256 under the run key (empty: unsigned)
