@@ -7,12 +7,14 @@ import sys
 import time
 from pathlib import Path
 
+from mcap.exceptions import McapError
+
 from espo_ros.config import ALGORITHMS, ConfigError, build_config, parse_set_options
 from espo_ros.contract import EXIT_INTERRUPTED, EXIT_RECORD_INCOMPLETE, EXIT_USAGE
 from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.record.reader import inspect, recover
+from espo_ros.record.reader import check_input_file, inspect, recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
 
@@ -40,6 +42,9 @@ def explicit_overrides(args: argparse.Namespace) -> dict:
         if value is not None:
             overrides[key] = value
     if args.task is not None:
+        if overrides.get("task", args.task) != args.task:
+            raise ConfigError(f"--task {args.task} and --set task={overrides['task']} disagree; "
+                              "name one task")
         overrides["task"] = args.task
     return overrides
 
@@ -73,10 +78,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume and not Path(args.resume).exists():
         raise ConfigError(f"--resume {args.resume}: no such checkpoint or run folder")
     cfg = config_from_args(args)
+    check_ros_options(args, cfg.num_envs)  # like every setting: before any file exists
     if args.inprocess:
         return train_inprocess(cfg, out=args.out, resume=args.resume, record=not args.no_record)
     return train_ros(cfg, out=args.out, resume=args.resume, sim_nodes=args.sim_nodes,
                      record=not args.no_record, step_timeout=args.step_timeout)
+
+
+def check_ros_options(args: argparse.Namespace, num_envs: int) -> None:
+    """The ROS-mode options of ``espo train`` (not TrainConfig settings), checked up front."""
+    if not 1 <= args.sim_nodes <= num_envs:
+        raise ConfigError(f"--sim-nodes {args.sim_nodes} is invalid; expected 1 <= sim-nodes "
+                          f"<= num_envs ({num_envs})")
+    if not 0 < args.step_timeout <= 3600:  # NaN fails too
+        raise ConfigError(f"--step-timeout {args.step_timeout} is invalid; expected 0 < "
+                          "step-timeout <= 3600 seconds")
 
 
 def _size(n: int) -> str:
@@ -94,6 +110,7 @@ def _stamp(ns: int) -> str:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """What `ros2 bag info` shows, plus the run's summary."""
+    check_input_file(args.file)
     info = inspect(args.file)
     if not info.profile and not info.topics:
         raise ValueError(f"{args.file} is not a readable MCAP file ({info.error})")
@@ -162,8 +179,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     if Path(args.output).resolve() == Path(args.file).resolve():
-        raise ValueError("-o must name a new file: the damaged input is kept as it is")
-    report = recover(args.file, args.output)
+        raise ValueError(f"-o {args.output} is the input itself; -o must name a new file "
+                         "(the damaged input is kept as it is)")
+    report = recover(args.file, args.output)  # refuses non-MCAP input and any existing output
     state = "was complete" if report.input_complete else f"was damaged ({report.error})"
     print(f"espo recover: {args.file} {state}; wrote {args.output} with "
           f"{report.message_count} messages, {report.metadata_records} metadata records, "
@@ -226,6 +244,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(err: BaseException) -> str:
+    """An error as one line: OSError as "path: reason", others with their newlines escaped."""
+    if isinstance(err, OSError) and err.strerror:
+        where = f"{err.filename}: " if err.filename is not None else ""
+        return f"{where}{err.strerror}"
+    return str(err).replace("\r", "\\r").replace("\n", "\\n") or type(err).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -233,10 +259,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as err:
-        print(f"espo: error: {err}", file=sys.stderr)
+        print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
-    except (ValueError, LookupError, OSError) as err:  # bad task, checkpoint, file, domain
-        print(f"espo: error: {err}", file=sys.stderr)
+    except (ValueError, LookupError, OSError, McapError) as err:  # task, checkpoint, file, domain
+        print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
