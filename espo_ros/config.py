@@ -299,6 +299,15 @@ def parse_set_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def task_of_config_file(path: str | Path) -> str | None:
+    """The task a config file is for: its ``task:`` setting, else the task it is named after
+    (config/<task>.yaml or a copy), else None."""
+    layer = load_overrides(path)
+    if "task" in layer:
+        return layer["task"]
+    return Path(path).stem if Path(path).stem in TASKS else None
+
+
 def _chosen_task(task: Any, config_file: str | Path | None, file_layer: dict[str, Any],
                  overrides: dict[str, Any]) -> str:
     """The one task that every source names, or DEFAULT_TASK when none names one.
