@@ -5,6 +5,7 @@ target_kl: 0.01
 cg_iters: 15
 cg_damping: 0.1
 steps_per_epoch: 20000
+num_envs: 4  # X(1+zeta-)/N = 3000, X/N = 5000, X(1+zeta+)/N = 5500 steps: whole episodes, exact counts
 epochs: 500
 hidden_sizes: [64, 64]
 activation: tanh

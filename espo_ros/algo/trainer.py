@@ -9,7 +9,6 @@ x_c, zeta+, zeta-, X) are defined in espo_ros/algo/manipulation.py.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 
@@ -24,9 +23,14 @@ from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer, seeded_net
 from espo_ros.algo.policy_steps import PolicyStep
 from espo_ros.algo.registry import COST_RULES, POLICY_STEPS
 from espo_ros.config import TrainConfig
+from espo_ros.envs.tasks import EPISODE_STEPS, FIXED_LENGTH_TASKS
 from espo_ros.envs.vector_env import VectorEnvLike
 
-__all__ = ["Callback", "Metrics", "Trainer"]
+__all__ = ["JC_EPISODES", "JC_RATE", "JC_WINDOW", "Callback", "Metrics", "Trainer"]
+
+JC_EPISODES, JC_RATE, JC_WINDOW = 0, 1, 2
+"""``ESPO/JcSource``: J_c from this epoch's finished episodes, from this epoch's cost per step
+times the episode length, or from the window of the last 100 finished episodes."""
 
 Callback = Callable[[Metrics], bool | None]
 """Called with every update's metrics row; returning False ends the run after that update."""
@@ -112,18 +116,22 @@ class Trainer:
                                   self.cfg.gae_lambda)
 
     # -------------------------------------------------------------- estimates
-    def episode_cost_estimate(self) -> float:
-        """J_c for the mode decision: this epoch's mean EpCost, else the last-100 window.
+    def episode_cost_estimate(self) -> tuple[float, int]:
+        """J_c for the mode decision and the source it came from (``JC_*``).
 
-        Before any episode has finished at all (long episodes, short epochs), J_c falls back
-        to the epoch's cost rate times the episode length: a documented deviation that keeps
-        the mode defined.
+        Never from older policies where the epoch can tell: the mean EpCost of the episodes
+        that finished in this epoch; else, on fixed-length tasks, this epoch's mean cost per
+        step times the episode length; else the last-100 window. Before any episode has
+        finished at all, the rate estimate on every task (a documented deviation that keeps
+        the mode defined). See docs/algorithm.md, "Estimate J_c".
         """
-        ep_cost = self.episodes.epoch_means()[1]
-        if math.isnan(ep_cost):
-            rate = float(np.mean(np.stack(self.buffer.cost)))
-            ep_cost = rate * getattr(self.env, "max_episode_steps", 1000)
-        return ep_cost
+        if self.episodes.finished:
+            return float(np.mean([c for _, c, _ in self.episodes.finished])), JC_EPISODES
+        horizon = getattr(self.env, "max_episode_steps", EPISODE_STEPS)
+        rate = float(np.mean(np.stack(self.buffer.cost))) * horizon
+        if self.cfg.task in FIXED_LENGTH_TASKS or not self.episodes.recent:
+            return rate, JC_RATE
+        return float(np.mean([c for _, c, _ in self.episodes.recent])), JC_WINDOW
 
     # ---------------------------------------------------------------- critics
     def update_critics(self, batch: Batch) -> tuple[float, float]:
@@ -157,7 +165,7 @@ class Trainer:
         self.collect(self.sampler.first_count(epoch) // n)
         t_rollout = time.perf_counter() - t0
 
-        j_c = self.episode_cost_estimate()
+        j_c, j_c_source = self.episode_cost_estimate()
         mode = self.cost_rule.mode(j_c, epoch)
         batch = self.finish_batch()
         dirs = self.policy_step.directions(batch)
@@ -182,7 +190,8 @@ class Trainer:
             "Metrics/EpisodesFinished": len(self.episodes.finished),
             "Metrics/CostLimit": cfg.cost_limit, "Train/ClippedActions": self._clipped,
             "Loss/Loss_reward_critic": loss_vr, "Loss/Loss_cost_critic": loss_vc,
-            "ESPO/Jc": j_c, "ESPO/ConflictCosine": dirs.cosine, "ESPO/Conflict": dirs.conflict,
+            "ESPO/Jc": j_c, "ESPO/JcSource": j_c_source,
+            "ESPO/ConflictCosine": dirs.cosine, "ESPO/Conflict": dirs.conflict,
         }
         t_epoch = time.perf_counter() - t0
         times: Metrics = {
