@@ -2,6 +2,7 @@
 gamma: 0.99
 gae_lambda: 0.95
 target_kl: 0.01
+kl_reduction: mean  # OmniSafe TRPO: kl_divergence(p, q).mean() over batch and action dims
 cg_iters: 15
 cg_damping: 0.1
 steps_per_epoch: 20000

@@ -3,6 +3,7 @@ gamma: 0.995
 gae_lambda: 0.97
 critic_l2: 0.001
 target_kl: 0.05
+kl_reduction: sum  # the authors' CMORL code: kl.sum(1).mean()
 cg_damping: 0.1
 steps_per_epoch: 16000  # X: 16 episodes of 1000 steps
 num_envs: 8  # X(1+zeta-)/N = 1400, X/N = 2000, X(1+zeta+)/N = 2200: every env ends an episode per update

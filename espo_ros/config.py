@@ -112,6 +112,8 @@ class TrainConfig:
     """CRPO: reward step while J_c <= b + distance (OmniSafe uses 2)."""
     target_kl: float = 0.01
     """delta: KL bound of every TRPO step."""
+    kl_reduction: str = "mean"
+    """TRPO's KL over action dimensions: mean (OmniSafe, velocity presets) or sum (CMORL)."""
     cg_iters: int = 15
     """Conjugate-gradient iterations."""
     cg_damping: float = 0.1

@@ -62,6 +62,7 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
                            f"an integer, 0 <= safety_start_epoch <= {MAX_EPOCHS}"),
     "crpo_distance": (_F, "a finite number"),
     "target_kl": (lambda v: _F(v) and v > 0.0, "a finite target_kl > 0"),
+    "kl_reduction": (lambda v: v in ("mean", "sum"), "'mean' or 'sum'"),
     "cg_iters": (_count(1, MAX_ITERS), f"an integer, 1 <= cg_iters <= {MAX_ITERS}"),
     "cg_damping": (lambda v: _F(v) and v >= 0.0, "a finite cg_damping >= 0"),
     "line_search_decay": (lambda v: _F(v) and 0.0 < v < 1.0, "0 < line_search_decay < 1"),

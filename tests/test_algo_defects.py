@@ -10,8 +10,12 @@ from __future__ import annotations
 import pytest
 import torch
 
+from espo_ros.algo.buffer import Batch
+from espo_ros.algo.networks import GaussianPolicy
+from espo_ros.algo.policy_steps import TRPOStep
 from espo_ros.algo.trainer import JC_EPISODES, JC_RATE, Trainer
-from espo_ros.config import build_config
+from espo_ros.algo.trpo import mean_kl
+from espo_ros.config import ConfigError, build_config
 from espo_ros.envs.tasks import EPISODE_STEPS, FIXED_LENGTH_TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 
@@ -78,3 +82,47 @@ def test_every_preset_gives_each_env_whole_episodes_per_update(task: str) -> Non
     if task in FIXED_LENGTH_TASKS and first % (n * EPISODE_STEPS) == 0:
         assert all(c % (n * EPISODE_STEPS) == 0 for c in counts)
 
+
+
+# ----------------------------------------------------------- 2: the KL's reduction
+def test_kl_reduction_follows_each_presets_source() -> None:
+    # OmniSafe's TRPO (velocity presets): kl_divergence(p, q).mean() over batch and action
+    # dims; the authors' CMORL code (Safety-MuJoCo presets): kl.sum(1, keepdim=True).mean().
+    assert build_config("SafetyHopperVelocity-v1").kl_reduction == "mean"
+    assert build_config("SafetyAntVelocity-v1").kl_reduction == "mean"
+    for task in ("SafetyReacher-v4", "SafetyWalker2d-v4", "SafetyHumanoidStandup-v4"):
+        assert build_config(task).kl_reduction == "sum"
+    with pytest.raises(ConfigError, match="kl_reduction"):
+        build_config(overrides={"kl_reduction": "max"})
+
+
+def trpo_step_kl(kl_reduction: str, act_dim: int = 3) -> tuple[float, float]:
+    """(mean-reduced, summed) KL of one accepted TRPO reward step on a Hopper-sized batch."""
+    gen = torch.Generator().manual_seed(0)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        policy = GaussianPolicy(11, act_dim, (64, 64), "tanh", 0.0)
+    obs = torch.randn(2000, 11, generator=gen)
+    with torch.no_grad():
+        act, logp = policy.sample(obs, gen)
+        old = policy.distribution(obs)
+        old_mean, old_std = old.loc.clone(), old.scale.clone()
+    adv = torch.randn(2000, generator=gen)
+    cfg = build_config(overrides={"kl_reduction": kl_reduction, "target_kl": 0.01})
+    step = TRPOStep(cfg, policy, torch.Generator())
+    batch = Batch(obs, act, logp, adv, -adv, adv, adv, 0.0)
+    dirs = step.directions(batch)
+    step.follow(batch, dirs.g_r, {"reward": dirs.reward})
+    assert step.metrics()["Train/LineSearchAccepted"]
+    with torch.no_grad():
+        return (float(mean_kl(policy, obs, old_mean, old_std, "mean")),
+                float(mean_kl(policy, obs, old_mean, old_std, "sum")))
+
+
+def test_mean_reduction_gives_the_act_dim_times_wider_trust_region_of_omnisafe() -> None:
+    mean_kl_of_mean_step, summed_kl_of_mean_step = trpo_step_kl("mean")
+    _, summed_kl_of_sum_step = trpo_step_kl("sum")
+    assert mean_kl_of_mean_step <= 0.01 + 1e-7 and summed_kl_of_sum_step <= 0.01 + 1e-7
+    # Hopper's 3 action dims: the OmniSafe step moves the policy ~3x further in summed KL.
+    assert summed_kl_of_mean_step == pytest.approx(3 * mean_kl_of_mean_step, rel=1e-5)
+    assert summed_kl_of_mean_step > 2 * summed_kl_of_sum_step

@@ -103,7 +103,7 @@ class TRPOStep(PolicyStep):
                      ) -> tuple[torch.Tensor, torch.Tensor,
                                 Callable[[torch.Tensor], torch.Tensor]]:
         cfg = self.cfg
-        fvp = fisher_vector_product(self.policy, batch.obs, cfg.cg_damping)
+        fvp = fisher_vector_product(self.policy, batch.obs, cfg.cg_damping, cfg.kl_reduction)
         g_r = natural_step(grad_r, fvp, cfg.target_kl, cfg.cg_iters).step
         g_c = natural_step(grad_c, fvp, cfg.target_kl, cfg.cg_iters).step
         return g_r, g_c, fvp
@@ -116,7 +116,8 @@ class TRPOStep(PolicyStep):
             surrogates={k: o.value for k, o in objectives.items()},
             expected={k: float(o.gradient @ direction) for k, o in objectives.items()},
             delta=cfg.target_kl, decay=cfg.line_search_decay,
-            max_steps=cfg.line_search_steps, accept_ratio=cfg.accept_ratio)
+            max_steps=cfg.line_search_steps, accept_ratio=cfg.accept_ratio,
+            kl_reduction=cfg.kl_reduction)
         with torch.no_grad():
             loss_pi = -float(next(iter(objectives.values())).value())
         self._last = {"Train/KL": result.kl, "Train/StepFraction": result.step_fraction,
@@ -160,8 +161,8 @@ class PPOStep(PolicyStep):
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.opt.step()
                 loss_val = loss.item()
-            with torch.no_grad():
-                kl = float(mean_kl(self.policy, batch.obs, old_mean, old_std))
+            with torch.no_grad():  # summed over action dimensions, as OmniSafe's PPO
+                kl = float(mean_kl(self.policy, batch.obs, old_mean, old_std, "sum"))
             if kl > cfg.ppo_target_kl:
                 break
         self._last = {"Train/KL": kl, "Train/StepFraction": 1.0,

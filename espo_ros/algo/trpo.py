@@ -28,21 +28,30 @@ def flat_grad(output: torch.Tensor, model: nn.Module, **kwargs) -> torch.Tensor:
     return torch.cat([g.reshape(-1) for g in grads])
 
 
+KL_REDUCTIONS = ("mean", "sum")
+
+
 def mean_kl(policy: GaussianPolicy, obs: torch.Tensor, old_mean: torch.Tensor,
-            old_std: torch.Tensor) -> torch.Tensor:
-    """Mean KL(pi_old || pi) over the batch, summed over action dimensions."""
+            old_std: torch.Tensor, reduction: str = "sum") -> torch.Tensor:
+    """KL(pi_old || pi) averaged over the batch; over action dimensions averaged ("mean",
+    OmniSafe's TRPO family) or summed ("sum", the authors' CMORL code, OmniSafe's PPO)."""
     new = policy.distribution(obs)
     old = torch.distributions.Normal(old_mean, old_std)
-    return torch.distributions.kl_divergence(old, new).sum(-1).mean()
+    kl = torch.distributions.kl_divergence(old, new)
+    if reduction == "mean":
+        return kl.mean()
+    if reduction == "sum":
+        return kl.sum(-1).mean()
+    raise ValueError(f"kl reduction {reduction!r}; expected one of {KL_REDUCTIONS}")
 
 
-def fisher_vector_product(policy: GaussianPolicy, obs: torch.Tensor,
-                          damping: float) -> Callable[[torch.Tensor], torch.Tensor]:
+def fisher_vector_product(policy: GaussianPolicy, obs: torch.Tensor, damping: float,
+                          reduction: str = "sum") -> Callable[[torch.Tensor], torch.Tensor]:
     """v -> (F + damping I) v with F the Hessian of the mean KL at the current policy."""
     with torch.no_grad():
         dist = policy.distribution(obs)
         old_mean, old_std = dist.loc.clone(), dist.scale.clone()
-    kl = mean_kl(policy, obs, old_mean, old_std)
+    kl = mean_kl(policy, obs, old_mean, old_std, reduction)
     grad_kl = flat_grad(kl, policy, create_graph=True)
 
     def fvp(v: torch.Tensor) -> torch.Tensor:
@@ -99,7 +108,7 @@ class LineSearchResult(NamedTuple):
 def line_search(policy: GaussianPolicy, direction: torch.Tensor, obs: torch.Tensor,
                 surrogates: dict[str, Callable[[], torch.Tensor]],
                 expected: dict[str, float], delta: float, decay: float, max_steps: int,
-                accept_ratio: float) -> LineSearchResult:
+                accept_ratio: float, kl_reduction: str = "sum") -> LineSearchResult:
     """Backtracking along ``direction``: keep KL <= delta, worsen no optimised surrogate.
 
     ``surrogates`` map a name to a closure giving the surrogate (higher is better) at the
@@ -116,7 +125,7 @@ def line_search(policy: GaussianPolicy, direction: torch.Tensor, obs: torch.Tens
     for k in range(max_steps):
         set_flat_params(policy, old + fraction * direction)
         with torch.no_grad():
-            kl = float(mean_kl(policy, obs, old_mean, old_std))
+            kl = float(mean_kl(policy, obs, old_mean, old_std, kl_reduction))
             improvements = {name: float(fn()) - base[name] for name, fn in surrogates.items()}
         finite = all(torch.isfinite(torch.tensor(v)) for v in improvements.values())
         ok = finite and kl <= delta and all(
