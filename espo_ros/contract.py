@@ -20,6 +20,7 @@ SIM_RESET = "sim/reset"
 LEARNER_COMMAND = "learner/command"
 LEARNER_STATS = "learner/stats"
 LEARNER_POLICY = "learner/policy"
+LEARNER_RUN_INFO = "learner/run_info"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
 
@@ -28,6 +29,7 @@ STEP_BATCH_TYPE = "espo_msgs/msg/StepBatch"
 COMMAND_BATCH_TYPE = "espo_msgs/msg/CommandBatch"
 UPDATE_STATS_TYPE = "espo_msgs/msg/UpdateStats"
 POLICY_CHECKPOINT_TYPE = "espo_msgs/msg/PolicyCheckpoint"
+RUN_INFO_TYPE = "espo_msgs/msg/RunInfo"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 RESET_TYPE = "espo_msgs/srv/Reset"
@@ -105,7 +107,9 @@ def sim_topics(namespace: str) -> list[Topic]:
 def learner_topics(namespace: str) -> list[Topic]:
     """What the learner in ``namespace`` publishes for everyone."""
     return [Topic(in_namespace(namespace, LEARNER_STATS), UPDATE_STATS_TYPE, STATS_QOS),
-            Topic(in_namespace(namespace, LEARNER_POLICY), POLICY_CHECKPOINT_TYPE, LATCHED_QOS)]
+            Topic(in_namespace(namespace, LEARNER_POLICY), POLICY_CHECKPOINT_TYPE, LATCHED_QOS),
+            # Latched: any recorder (ros2 bag record too) gets what the run is, however late.
+            Topic(in_namespace(namespace, LEARNER_RUN_INFO), RUN_INFO_TYPE, LATCHED_QOS)]
 
 
 def run_topics(sim_namespaces: list[str],
@@ -121,7 +125,8 @@ def run_topics(sim_namespaces: list[str],
 RUN_METADATA = "espo_run"
 """MCAP metadata record: what the run was (task, algo, seed, settings, versions, ...)."""
 RECORDING_REPORT = "espo_recording"
-"""MCAP metadata record: per topic what the recorder received, wrote and found missing."""
+"""MCAP metadata record: per topic what the recorder received, wrote, found missing in the
+run's own session and received from outside it (foreign); see docs/recording.md."""
 
 # ---------------------------------------------------------------------- update modes
 REWARD, COST, SOFT, LAGRANGIAN = "reward", "cost", "soft", "lagrangian"

@@ -3,8 +3,9 @@
     ros2 launch espo_ros train.launch.py task:=SafetyHopperVelocity-v1 algo:=espo \
         num_envs:=16 epochs:=500 seed:=0 record:=true output:=runs/hopper.mcap
 
-One sim node in /espo (the learner's default sim_namespaces); add more sim nodes in their
-own namespaces and set the learner's sim_namespaces parameter to scale out.
+All three nodes in one namespace (namespace:=/espo by default; every topic follows it, and
+the learner and the recorder find the sim in their own namespace); add more sim nodes in
+their own namespaces and set the learner's and the recorder's sim_namespaces to scale out.
 """
 
 from launch import LaunchDescription
@@ -16,6 +17,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 ARGS = {
+    "namespace": ("/espo", "ROS namespace of the run's nodes and topics"),
     "task": ("SafetyHopperVelocity-v1", "safe task (espo envs)"),
     "algo": ("espo", "espo, pcrpo, crpo, trpo_lag, ppo_lag, espo_trpo_lag, espo_crpo"),
     "num_envs": ("16", "environments in the sim node"),
@@ -32,15 +34,16 @@ def generate_launch_description() -> LaunchDescription:
     args = [DeclareLaunchArgument(name, default_value=default, description=doc)
             for name, (default, doc) in ARGS.items()]
     cfg = {name: LaunchConfiguration(name) for name in ARGS}
-    sim = Node(package="espo_ros", executable="sim_node", name="sim_node", namespace="espo",
-               output="screen",
+    sim = Node(package="espo_ros", executable="sim_node", name="sim_node",
+               namespace=cfg["namespace"], output="screen",
                parameters=[{"task": cfg["task"], "num_envs": cfg["num_envs"],
                             "seed": cfg["seed"]}])
     recorder = Node(package="espo_ros", executable="recorder_node", name="recorder_node",
-                    namespace="espo", output="screen", condition=IfCondition(cfg["record"]),
-                    parameters=[{"output": cfg["output"], "sim_namespaces": ["/espo"]}])
+                    namespace=cfg["namespace"], output="screen",
+                    condition=IfCondition(cfg["record"]),
+                    parameters=[{"output": cfg["output"]}])
     learner = Node(package="espo_ros", executable="learner_node", name="learner_node",
-                   namespace="espo", output="screen",
+                   namespace=cfg["namespace"], output="screen",
                    parameters=[{"task": cfg["task"], "algo": cfg["algo"],
                                 "num_envs": cfg["num_envs"], "epochs": cfg["epochs"],
                                 "steps_per_epoch": cfg["steps_per_epoch"],

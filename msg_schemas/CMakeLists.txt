@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CommandBatch.msg"
   "msg/UpdateStats.msg"
   "msg/PolicyCheckpoint.msg"
+  "msg/RunInfo.msg"
   "srv/Reset.srv"
   DEPENDENCIES builtin_interfaces std_msgs
 )

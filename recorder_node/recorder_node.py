@@ -1,11 +1,15 @@
 """recorder_node: records a run's topics to one MCAP file, as the CDR bytes that arrived.
 
-Subscribes with raw=True (no deserialisation on the hot path), writes with the ROS-free
-RunRecorder, flushes on a timer, fsyncs when a policy arrives, finishes on SIGINT/SIGTERM
-(ignoring further ones until the file is done), and reports per topic what it received,
-wrote and found missing in the step sequence. A failed write (disk full, file size limit,
-I/O error) ends it with one line naming the file and exit status 5; the timer touches
-heartbeat_file, so a launcher can tell a hung recorder from a quiet run.
+Subscribes with raw=True (no deserialisation on the hot path unless key_file is set),
+writes with the ROS-free RunRecorder, flushes on a timer, fsyncs when a policy arrives,
+finishes on SIGINT/SIGTERM (ignoring further ones until the file is done), and reports per
+topic what it received, wrote, found missing in the step sequence of the run's own session
+and received from outside it (foreign: other sessions; with key_file also messages without
+the run key's MAC). The run's session and metadata come from the learner's latched
+learner/run_info (RunInfo); with no metadata_file (ros2 run, ros2 launch) that is the
+record's espo_run metadata. A failed write (disk full, file size limit, I/O error) ends it
+with one line naming the file and exit status 5; the timer touches heartbeat_file, so a
+launcher can tell a hung recorder from a quiet run.
 """
 
 from __future__ import annotations
@@ -21,19 +25,29 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
+    COMMAND_BATCH_TYPE,
     DEEP_HISTORY,
     EXIT_OK,
     EXIT_RECORD_FAILED,
     EXIT_USAGE,
     LEARNER_POLICY,
     RECORDING_REPORT,
+    RUN_INFO_TYPE,
     RUN_METADATA,
+    STEP_BATCH_TYPE,
     Topic,
     run_topics,
 )
-from espo_ros.record.metadata import GapTracker, sequence_number
+from espo_ros.protocol import COMMAND_SIGNED, STEP_SIGNED, Signer
+from espo_ros.record.metadata import (
+    RUN_INFO_SIGNED,
+    GapTracker,
+    metadata_of_run_info,
+    sequence_key,
+)
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
 from espo_ros.ros.node_help import parameter_error, print_help_if_asked
@@ -46,8 +60,8 @@ class RecorderNode(Node):
         ro = dict(read_only=True)
         self.declare_parameter("output", "run.mcap", ParameterDescriptor(
             description="MCAP file to write", **ro))
-        self.declare_parameter("sim_namespaces", ["/espo"], ParameterDescriptor(
-            description="namespaces of the run's sim nodes", **ro))
+        self.declare_parameter("sim_namespaces", [self.get_namespace()], ParameterDescriptor(
+            description="namespaces of the run's sim nodes (default: the recorder's)", **ro))
         self.declare_parameter("metadata_file", "", ParameterDescriptor(
             description="JSON file of the run metadata record (espo_run)", **ro))
         self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
@@ -56,16 +70,23 @@ class RecorderNode(Node):
             description="zstd, lz4 or none", **ro))
         self.declare_parameter("heartbeat_file", "", ParameterDescriptor(
             description="file whose mtime the recorder renews every flush_period", **ro))
+        self.declare_parameter("key_file", "", ParameterDescriptor(
+            description="run key (0600 file): commands, answers and run info without its "
+                        "MAC are counted as foreign (empty: trusted by session id)", **ro))
         output = Path(self.get_parameter("output").value)
         output.parent.mkdir(parents=True, exist_ok=True)
         meta_file = self.get_parameter("metadata_file").value
-        metadata = {}
+        self.file_metadata: dict[str, str] | None = None
         if meta_file:
-            metadata[RUN_METADATA] = {k: str(v) for k, v in
-                                      json.loads(Path(meta_file).read_text()).items()}
+            self.file_metadata = {k: str(v) for k, v in
+                                  json.loads(Path(meta_file).read_text()).items()}
+        self.signer = Signer.from_key_file(self.get_parameter("key_file").value or None)
         self.writer = RunRecorder(output, compression=self.get_parameter("compression").value,
-                                  metadata=metadata)
+                                  metadata={RUN_METADATA: self.file_metadata}
+                                  if self.file_metadata is not None else {})
         self.gaps = GapTracker()
+        self.run_session: int | None = None  # from the first accepted run info
+        self.warned_unsigned = False
         self.channels: dict[str, int] = {}
         self.topics = run_topics(list(self.get_parameter("sim_namespaces").value),
                                  learner_namespace=self.get_namespace())
@@ -92,16 +113,56 @@ class RecorderNode(Node):
         return self.channels[topic.name]
 
     def _callback(self, topic: Topic):
+        signed = SIGNED.get(topic.type_name)
+        cls = message_class(topic.type_name)
+
         def on_message(data: bytes, info: dict) -> None:
             self.gaps.count(topic.name)
-            seq = sequence_number(topic.type_name, data)
-            if seq is not None:
-                self.gaps.sequence(topic.name, seq)
+            if topic.type_name == RUN_INFO_TYPE:
+                self._on_run_info(topic, deserialize_message(data, cls))
+            else:
+                session, seq = sequence_key(topic.type_name, data)
+                # The MAC is checked (a deserialisation and an HMAC, ~0.1-0.2 ms) only where
+                # it decides something: another session's message is foreign anyway.
+                if (signed is not None and self.signer.enabled
+                        and self.run_session in (None, session)
+                        and not self.signer.verify(topic.type_name,
+                                                   deserialize_message(data, cls), signed)):
+                    self.gaps.reject(topic.name)  # not the run's: no step of its sequence
+                elif seq is not None:
+                    self.gaps.sequence(topic.name, seq, session if signed else None)
+            # Everything that arrived is written, foreign messages too: the record is
+            # evidence; the report says which were the run's.
             self.writer.write(self._channel(topic), data, int(info["received_timestamp"]),
                               int(info["source_timestamp"]))
             if topic.name.endswith(LEARNER_POLICY):
                 self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
         return on_message
+
+    def _on_run_info(self, topic: Topic, msg) -> None:
+        """The run's session and metadata: the first run info accepted (signed with the run
+        key when key_file is set) names the run; any later one of another session is
+        foreign (a second learner, a rogue)."""
+        if not self.signer.verify(RUN_INFO_TYPE, msg, RUN_INFO_SIGNED) or (
+                self.run_session is not None and msg.session_id != self.run_session):
+            self.gaps.reject(topic.name)
+            return
+        try:
+            meta = metadata_of_run_info(msg.metadata_json, msg.session_id, msg.learner_id,
+                                        base=self.file_metadata)
+        except ValueError as err:
+            self.get_logger().warn(f"ignoring run info of {msg.learner_id}: {err}")
+            self.gaps.reject(topic.name)
+            return
+        if self.run_session is None:
+            self.get_logger().info(f"run session {msg.session_id:016x} of {msg.learner_id}")
+        self.run_session = msg.session_id
+        if msg.authenticated and not self.signer.enabled and not self.warned_unsigned:
+            self.warned_unsigned = True
+            self.get_logger().warn(
+                "the run signs its messages but this recorder has no key_file: a forged "
+                "message with the run's session id would be counted as the run's")
+        self.writer.add_metadata(RUN_METADATA, meta)  # now: a crash keeps it too
 
     def _on_timer(self) -> None:
         self.writer.flush()
@@ -110,11 +171,15 @@ class RecorderNode(Node):
 
     def finish(self) -> dict[str, str]:
         """The loss report, written into the file with its summary and footer."""
-        report = self.gaps.report(self.writer.message_counts)
+        report = self.gaps.report(self.writer.message_counts, self.run_session)
         if not self.writer.finished:
             self.writer.add_metadata(RECORDING_REPORT, report)
             self.writer.finish()
         return report
+
+
+SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED}
+"""The session-scoped types and their signed fields (what a MAC check deserialises)."""
 
 
 def hold_stop_signals() -> None:
@@ -127,7 +192,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "recorder_node", __doc__, [
             "output", "sim_namespaces", "metadata_file", "flush_period", "compression",
-            "heartbeat_file"]):
+            "heartbeat_file", "key_file"]):
         return EXIT_OK
     # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import subprocess
@@ -15,6 +16,7 @@ from conftest import node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from espo_ros.record.metadata import parse_report_line
 from espo_ros.record.reader import inspect, iter_messages
 
 pytestmark = pytest.mark.ros  # ROS-mode runs, replay, a killed recorder
@@ -146,7 +148,9 @@ def test_inprocess_record_has_the_bytes_and_channels_of_a_ros_record(recorded_ru
 def test_recorder_report_says_nothing_was_lost(recorded_runs):
     info = inspect(recorded_runs["ros"])
     report = info.metadata["espo_recording"]
-    assert "missing_in_sequence=0" in report["/espo/sim/transitions"]
+    counts = parse_report_line(report["/espo/sim/transitions"])
+    assert counts["missing_in_sequence"] == counts["foreign"] == 0
+    assert counts["written"] == counts["received"] >= 360  # a re-sent step: answered again
     run = info.metadata["espo_run"]
     assert run["task"] == "SafetyHopperVelocity-v1" and run["algo"] == "espo"
     assert run["transport"] == "ros" and '"zeta_plus": 0.1' in run["config"]
@@ -288,3 +292,20 @@ def test_resumed_run_gets_its_own_record_and_keeps_the_first(tmp_path):
     assert len(resumed) == 1
     stats = inspect(resumed[0]).topics["/espo/learner/stats"]
     assert stats.message_count == 1
+
+
+def test_both_modes_record_the_run_info(recorded_runs):
+    """learner/run_info (latched) is in both records; its session is the ROS run's (0 in
+    process), and espo_run has the same session."""
+    for mode, path in recorded_runs.items():
+        infos = decoded(path)["/espo/learner/run_info"]
+        assert len(infos) == 1, mode
+        meta = json.loads(infos[0].metadata_json)
+        assert meta["task"] == "SafetyHopperVelocity-v1" and meta["transport"] == mode
+        assert json.loads(meta["config"])["epochs"] == 3
+        session = infos[0].session_id
+        assert (session == 0) == (mode == "inprocess")
+        assert infos[0].authenticated == (mode == "ros")
+        run = inspect(path).metadata["espo_run"]
+        assert run["session_id"] == f"{session:016x}", mode
+        assert run["learner_id"] == "/espo/learner_node"

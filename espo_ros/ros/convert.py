@@ -12,9 +12,9 @@ from collections.abc import Mapping
 from typing import Any, TypeVar
 
 import numpy as np
-from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch, UpdateStats
+from espo_msgs.msg import CommandBatch, EnvSpec, RunInfo, StepBatch, UpdateStats
 
-from espo_ros.contract import COMMAND_BATCH_TYPE, STEP_BATCH_TYPE
+from espo_ros.contract import COMMAND_BATCH_TYPE, RUN_INFO_TYPE, STEP_BATCH_TYPE
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
 from espo_ros.protocol import COMMAND_SIGNED, NO_SESSION, STEP_SIGNED, Signer
 from espo_ros.record.fields import (  # noqa: F401 - f64 is the nodes' helper too
@@ -24,6 +24,7 @@ from espo_ros.record.fields import (  # noqa: F401 - f64 is the nodes' helper to
     stats_fields,
     step_fields,
 )
+from espo_ros.record.metadata import RUN_INFO_SIGNED, run_info_fields
 
 M = TypeVar("M")
 
@@ -156,5 +157,15 @@ def spec_to_dict(msg: EnvSpec) -> dict:
             "env_index_offset": msg.env_index_offset}
 
 
-def stats_msg(row: Mapping[str, Any]) -> UpdateStats:
-    return to_msg(UpdateStats, stats_fields(row))
+def stats_msg(row: Mapping[str, Any], stamp_ns: int | None = None) -> UpdateStats:
+    return to_msg(UpdateStats, stats_fields(row, stamp_ns))
+
+
+def run_info_msg(metadata: dict[str, str], session_id: int, learner_id: str,
+                 stamp_ns: int, signer: Signer) -> RunInfo:
+    """The latched learner/run_info: the run's espo_run metadata and session, signed under
+    the run key when there is one (a recorder with the key trusts only that)."""
+    fields = run_info_fields(metadata, session_id, learner_id, signer.enabled, stamp_ns)
+    if signer.enabled:
+        signer.sign(RUN_INFO_TYPE, fields, RUN_INFO_SIGNED)
+    return to_msg(RunInfo, fields)

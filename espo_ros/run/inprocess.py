@@ -4,7 +4,8 @@ The MCAP record holds the same topics, schemas, QoS, type hashes and message byt
 record: the field values come from the builders the nodes use (:mod:`espo_ros.record.fields`)
 and are CDR-encoded by rosbags (:class:`espo_ros.record.cdr.CdrEncoder`), exactly as Fast DDS
 puts them on the wire. No rclpy, no espo_msgs, no DDS. As in ROS mode, steps and the spec are
-stamped with sim time (dt per vector step, across resets) and each step has its ``/clock``.
+stamped with sim time (dt per vector step, across resets) and each step has its ``/clock``;
+the run's metadata is on learner/run_info too, with session 0 (an in-process run has none).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from espo_ros.contract import (
     DEFAULT_NAMESPACE,
     LEARNER_COMMAND,
     LEARNER_POLICY,
+    LEARNER_RUN_INFO,
     LEARNER_STATS,
     RECORDING_REPORT,
     RUN_METADATA,
@@ -42,7 +44,7 @@ from espo_ros.record.fields import (
     stats_fields,
     step_fields,
 )
-from espo_ros.record.metadata import run_metadata
+from espo_ros.record.metadata import report_line, run_info_fields, run_metadata
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
 from espo_ros.run.folder import RunFolder, new_recording_path, print_run_summary, run_folder_for
@@ -51,6 +53,8 @@ from espo_ros.run.session import run_training
 NAMESPACE = DEFAULT_NAMESPACE
 SIM_ID = in_namespace(NAMESPACE, "sim_node")
 """The sim_id a ROS-mode run's single sim node has."""
+LEARNER_ID = in_namespace(NAMESPACE, "learner_node")
+"""The learner_id a ROS-mode run's learner has."""
 FLUSH_PERIOD_S = 1.0
 """Same flush period as the recorder node."""
 
@@ -101,8 +105,11 @@ class InprocessRecorder:
         self.encoder = CdrEncoder()
         self.topics: dict[str, Topic] = {t.name: t for t in run_topics([NAMESPACE])}
         self.channels: dict[str, int] = {}
-        self.writer = RunRecorder(self.path, metadata={RUN_METADATA: metadata})
+        self.writer = RunRecorder(self.path, metadata={RUN_METADATA: {
+            **metadata, "session_id": f"{0:016x}", "learner_id": LEARNER_ID}})
         self._last_flush = time.monotonic()
+        self.write(LEARNER_RUN_INFO, run_info_fields(metadata, 0, LEARNER_ID, False,
+                                                     time.time_ns()))
 
     def _channel(self, topic: Topic) -> int:
         cid = self.channels.get(topic.name)
@@ -126,7 +133,7 @@ class InprocessRecorder:
     def write_update(self, row: Metrics, trainer: Trainer) -> None:
         """The update's stats and the latched policy (stamped with wall time, as the
         learner node does); fsync'd, so a crash keeps every finished update."""
-        self.write(LEARNER_STATS, stats_fields(row))
+        self.write(LEARNER_STATS, stats_fields(row, time.time_ns()))
         self.write(LEARNER_POLICY, policy_fields(trainer.epoch, FORMAT, policy_payload(trainer),
                                                  time.time_ns()))
         self.writer.flush_and_fsync()
@@ -141,7 +148,7 @@ class InprocessRecorder:
         if not self.writer.finished:
             counts = self.writer.message_counts
             self.writer.add_metadata(RECORDING_REPORT, {
-                t: f"received={n} written={n} missing_in_sequence=0" for t, n in counts.items()})
+                t: report_line(n, n, 0) for t, n in counts.items()})
             self.writer.finish()
 
 

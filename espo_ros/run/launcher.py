@@ -32,7 +32,7 @@ from espo_ros.contract import (
     RECORDING_REPORT,
 )
 from espo_ros.protocol import write_key_file
-from espo_ros.record.metadata import run_metadata
+from espo_ros.record.metadata import parse_report_line, run_metadata
 from espo_ros.record.reader import inspect
 from espo_ros.run.children import (
     STOP_TIMEOUT,
@@ -94,6 +94,15 @@ def ros_environment() -> dict[str, str]:
     return env
 
 
+def learner_environment(env: dict[str, str]) -> dict[str, str]:
+    """The learner logs its progress lines through ROS; on this terminal they read as the
+    in-process run's (stdout, the bare line) unless the user set rcutils' own format."""
+    out = dict(env)
+    out.setdefault("RCUTILS_LOGGING_USE_STDOUT", "1")
+    out.setdefault("RCUTILS_CONSOLE_OUTPUT_FORMAT", "{message}")
+    return out
+
+
 def ros_list(values: list[str]) -> str:
     """A string list as a `-p name:=value` argument (YAML flow style)."""
     return yaml.safe_dump(values, default_flow_style=True).strip()
@@ -127,10 +136,10 @@ def learner_command(config_file: Path, run_dir: Path, namespaces: list[str],
 
 
 def recorder_command(path: Path, namespaces: list[str], meta_file: Path,
-                     heartbeat: Path | None = None) -> list[str]:
+                     heartbeat: Path | None = None, key_file: Path | None = None) -> list[str]:
     cmd = [*executable("recorder_node"), "--ros-args", "-r", f"__ns:={NAMESPACE}",
            "-p", f"output:={path}", "-p", f"metadata_file:={meta_file}",
-           "-p", f"sim_namespaces:={ros_list(namespaces)}"]
+           "-p", f"sim_namespaces:={ros_list(namespaces)}", *key_parameter(key_file)]
     return cmd + (["-p", f"heartbeat_file:={heartbeat}"] if heartbeat is not None else [])
 
 
@@ -138,7 +147,9 @@ def recording_outcome(path: Path) -> tuple[bool, str]:
     """What the record says about itself (its espo_recording loss report): (intact, line).
 
     Intact only when the file is finished, has a report, holds messages and every topic's
-    count is whole: what arrived was written and no step index or epoch is missing.
+    count is whole: what arrived was written and no step index or epoch of the run's own
+    session is missing. Foreign messages (other sessions, bad MACs) lose nothing of the
+    run: they are named, not counted as lost.
     """
     fix = f"repair a copy with `espo recover {path} -o FIXED.mcap`"
     if not path.exists():
@@ -158,16 +169,25 @@ def recording_outcome(path: Path) -> tuple[bool, str]:
     if lost:
         return False, f"espo: recorded {len(report)} topics to {path}; LOST MESSAGES: " + \
             "; ".join(lost)
-    return True, f"espo: recorded {len(report)} topics to {path}, nothing lost"
+    foreign = sum(_counts(line).get("foreign", 0) for line in report.values())
+    note = (f" ({foreign} foreign messages from outside the run's session were recorded "
+            "and not counted as the run's)" if foreign else "")
+    return True, f"espo: recorded {len(report)} topics to {path}, nothing lost{note}"
+
+
+def _counts(line: str) -> dict[str, int]:
+    try:
+        return parse_report_line(line)
+    except ValueError:
+        return {}
 
 
 def _lossy(line: str) -> bool:
-    """A report line "received=R written=W missing_in_sequence=M" that lost something."""
-    try:
-        counts = dict((k, int(v)) for k, v in (f.split("=", 1) for f in line.split()))
-        return counts["written"] < counts["received"] or counts["missing_in_sequence"] > 0
-    except (KeyError, ValueError):
-        return True  # a line that cannot be read proves nothing
+    """A report line "received=R written=W missing_in_sequence=M foreign=F" that lost
+    something of the run (a line that cannot be read proves nothing: lossy)."""
+    counts = _counts(line)
+    return (not counts or counts["written"] < counts["received"]
+            or counts["missing_in_sequence"] > 0)
 
 
 @dataclass
@@ -251,11 +271,12 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
     path: Path | None = None
     logs = []
 
-    def start(name: str, cmd: list[str], log_path: Path | None) -> Child:
+    def start(name: str, cmd: list[str], log_path: Path | None,
+              child_env: dict[str, str] | None = None) -> Child:
         log = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
         if log is not None:
             logs.append(log)
-        popen = subprocess.Popen(cmd, env=env, stdout=log, preexec_fn=own_session,
+        popen = subprocess.Popen(cmd, env=child_env or env, stdout=log, preexec_fn=own_session,
                                  stderr=subprocess.STDOUT if log is not None else None)
         return Child(name, popen, log_path)
 
@@ -271,7 +292,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             meta_file.write_text(json.dumps(run_metadata(cfg, "ros", sys.argv)))
             heartbeat = Heartbeat(run_dir / "recorder.heartbeat", stall_timeout)
             recorder = start("recorder_node", recorder_command(path, namespaces, meta_file,
-                                                               heartbeat.path),
+                                                               heartbeat.path, key_file),
                              new_log_path(run_dir, "recorder.log"))
             print(f"espo: recording to {path}", flush=True)
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
@@ -279,7 +300,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         if signals.first is None:
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
-                wait_for_recorder=record, key_file=key_file), None)
+                wait_for_recorder=record, key_file=key_file), None, learner_environment(env))
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
         else:
             outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)
