@@ -7,6 +7,8 @@ numerical guards and PPO-Lagrangian's critics.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -126,3 +128,36 @@ def test_mean_reduction_gives_the_act_dim_times_wider_trust_region_of_omnisafe()
     # Hopper's 3 action dims: the OmniSafe step moves the policy ~3x further in summed KL.
     assert summed_kl_of_mean_step == pytest.approx(3 * mean_kl_of_mean_step, rel=1e-5)
     assert summed_kl_of_mean_step > 2 * summed_kl_of_sum_step
+
+
+# ------------------------------------------- 3: the conflict that set the sample count
+def test_the_conflict_that_decided_the_sample_count_is_logged() -> None:
+    # Every update in the soft region (b = 0, h+ = inf): the conflict alone decides.
+    cfg = build_config("SafetyHopperVelocity-v1", overrides={
+        "epochs": 4, "steps_per_epoch": 1000, "num_envs": 4, "critic_iters": 1,
+        "cost_limit": 0.0, "h_plus": math.inf, "h_minus": 0.0, "zeta_plus": 0.5})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    decided: list[tuple[bool, float]] = []
+    top_up = trainer.sampler.top_up
+
+    def spy(epoch, j_c, mode, conflict, have):  # what the sampler was actually given
+        decided.append((conflict, trainer.policy_step.last_cosine))
+        return top_up(epoch, j_c, mode, conflict, have)
+
+    trainer.sampler.top_up = spy
+    directions = trainer.policy_step.directions
+
+    def remember(batch):
+        dirs = directions(batch)
+        trainer.policy_step.last_cosine = dirs.cosine
+        return dirs
+
+    trainer.policy_step.directions = remember
+    rows = trainer.train()
+    for row, (conflict, cos) in zip(rows, decided, strict=True):
+        assert row["ESPO/ConflictAtDecision"] == conflict
+        assert row["ESPO/ConflictCosineAtDecision"] == cos
+        assert row["ESPO/ToppedUp"] == conflict
+        # The logged after-top-up cosine is of the recomputed directions.
+        if row["ESPO/ToppedUp"]:
+            assert row["ESPO/ConflictCosine"] != cos

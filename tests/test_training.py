@@ -65,10 +65,11 @@ def test_espo_changes_sample_count_with_conflict_in_soft_region() -> None:
     big, small = 8 * math.ceil(1000 * 1.5 / 8), 8 * math.ceil(1000 * 0.6 / 8)
     for row in rows:
         assert row["ESPO/Mode"] == "soft" and row["ESPO/SoftRegion"]
-        expected = big if row["ESPO/Conflict"] else small
+        # The conflict of the first part decides; the directions are then recomputed.
+        expected = big if row["ESPO/ConflictAtDecision"] else small
         assert row["ESPO/SamplesUsed"] == expected
-        assert row["ESPO/ToppedUp"] == bool(row["ESPO/Conflict"])
-    kinds = {row["ESPO/Conflict"] for row in rows}
+        assert row["ESPO/ToppedUp"] == bool(row["ESPO/ConflictAtDecision"])
+    kinds = {row["ESPO/ConflictAtDecision"] for row in rows}
     assert kinds == {True, False}, "the run should see both conflicting and aligned updates"
     assert rows[-1]["TotalEnvSteps"] == sum(row["ESPO/SamplesUsed"] for row in rows)
 
@@ -85,7 +86,7 @@ def test_next_epoch_timing_sizes_the_following_update() -> None:
     assert rows[0]["ESPO/SamplesUsed"] == 600
     for prev, row in zip(rows, rows[1:]):
         assert row["ESPO/SamplesUsed"] == prev["ESPO/NextSamples"]
-        assert prev["ESPO/NextSamples"] == (1504 if prev["ESPO/Conflict"] else 600)
+        assert prev["ESPO/NextSamples"] == (1504 if prev["ESPO/ConflictAtDecision"] else 600)
     assert not any(row["ESPO/ToppedUp"] for row in rows)
 
 

@@ -169,6 +169,7 @@ class Trainer:
         mode = self.cost_rule.mode(j_c, epoch)
         batch = self.finish_batch()
         dirs = self.policy_step.directions(batch)
+        decision = dirs  # the conflict that sets the sample count (logged as AtDecision)
         extra = self.sampler.top_up(epoch, j_c, mode, dirs.conflict, len(self.buffer))
         if extra:
             # Sample manipulation: the conflict seen now buys this update more samples,
@@ -192,6 +193,8 @@ class Trainer:
             "Loss/Loss_reward_critic": loss_vr, "Loss/Loss_cost_critic": loss_vc,
             "ESPO/Jc": j_c, "ESPO/JcSource": j_c_source,
             "ESPO/ConflictCosine": dirs.cosine, "ESPO/Conflict": dirs.conflict,
+            "ESPO/ConflictCosineAtDecision": decision.cosine,
+            "ESPO/ConflictAtDecision": decision.conflict,
         }
         t_epoch = time.perf_counter() - t0
         times: Metrics = {
