@@ -161,3 +161,16 @@ def test_the_conflict_that_decided_the_sample_count_is_logged() -> None:
         # The logged after-top-up cosine is of the recomputed directions.
         if row["ESPO/ToppedUp"]:
             assert row["ESPO/ConflictCosine"] != cos
+
+
+# ---------------------------------------------- 4: one warm-up for every algorithm
+@pytest.mark.parametrize("algo", ["trpo_lag", "ppo_lag", "espo_trpo_lag"])
+def test_lagrangian_algorithms_warm_up_with_reward_steps_like_the_others(algo: str) -> None:
+    # Cost epoch + 1 per step against b = 0: lambda would rise in every update.
+    rows = epoch_cost_run(3, algo=algo, steps_per_epoch=1000, num_envs=1, cost_limit=0.0,
+                          safety_start_epoch=2, ppo_iters=2)
+    init = rows[0]["Metrics/LagrangeMultiplier"]
+    assert init == pytest.approx(0.001)
+    assert [row["ESPO/Mode"] for row in rows] == ["reward", "reward", "lagrangian"]
+    assert [row["Metrics/LagrangeMultiplier"] for row in rows[:2]] == [init, init]
+    assert rows[2]["Metrics/LagrangeMultiplier"] > init

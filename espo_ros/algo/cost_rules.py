@@ -100,11 +100,15 @@ class Lagrangian(CostRule):
         self.opt = torch.optim.Adam([self.lagrange], lr=cfg.lagrange_lr)
 
     def mode(self, j_c: float, epoch: int) -> str:
-        return LAGRANGIAN
+        # The same warm-up as every algorithm: reward steps before safety_start_epoch.
+        return REWARD if epoch < self.cfg.safety_start_epoch else LAGRANGIAN
 
     def update(self, step: PolicyStep, batch: Batch, mode: str, dirs: Directions,
                j_c: float) -> None:
         self._mode = mode
+        if mode == REWARD:  # warm-up: the reward alone, lam kept at its initial value
+            step.ascend(batch, batch.adv_r, dirs)
+            return
         # Adam on -lam (J_c - b), then lam >= 0, before each policy step.
         self.opt.zero_grad()
         (-self.lagrange * (j_c - self.cfg.cost_limit)).backward()
