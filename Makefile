@@ -25,7 +25,7 @@ MSG_SRCS := msg_schemas/package.xml msg_schemas/CMakeLists.txt \
 # symlinked, so only adding or removing one, which touches the folder, needs a re-run).
 PKG_SRCS := setup.py setup.cfg package.xml resource/espo_ros tools/install_ros_layout.py \
             $(wildcard espo_ros/__init__.py sim_node/__init__.py learner_node/__init__.py \
-                       recorder_node/__init__.py \
+                       recorder_node/__init__.py policy_node/__init__.py \
                        launch config)
 
 # What colcon/CMake need to find the wheels' ament_cmake, rosidl and the venv's Python.

@@ -13,7 +13,8 @@ setup(
     version=version,
     packages=find_packages(
         include=['espo_ros', 'espo_ros.*', 'sim_node', 'sim_node.*',
-                 'learner_node', 'learner_node.*', 'recorder_node', 'recorder_node.*']),
+                 'learner_node', 'learner_node.*', 'recorder_node', 'recorder_node.*',
+                 'policy_node', 'policy_node.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -33,6 +34,7 @@ setup(
             'sim_node = sim_node.sim_node:main',
             'learner_node = learner_node.learner_node:main',
             'recorder_node = recorder_node.recorder_node:main',
+            'policy_node = policy_node.policy_node:main',
         ],
     },
 )

@@ -13,7 +13,7 @@ import grimp
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-PACKAGES = ("espo_ros", "sim_node", "learner_node", "recorder_node")
+PACKAGES = ("espo_ros", "sim_node", "learner_node", "recorder_node", "policy_node")
 LINT_IMPORTS = Path(sys.prefix) / "bin" / "lint-imports"
 
 

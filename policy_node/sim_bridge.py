@@ -1,0 +1,172 @@
+"""sim_bridge: a sim node playing the robot for the policy node (try a policy without one).
+
+It opens a session with one sim_node (reset, then commands of that session, as the learner
+does), publishes each observation as sensor_msgs/JointState (the sim's joints; positions the
+task does not observe are NaN), waits for the policy node's next action
+(std_msgs/Float64MultiArray), steps the sim with it, and prints every episode's return and
+cost, like `espo eval`. The sim resets each env with seed + i, so `espo eval --seed S` of the
+same policy sees the same episodes.
+
+  python -m policy_node.sim_bridge --sim /espo --episodes 2 --seed 10000
+It prints the policy node's joint_layout for the task. It takes the first action after each
+observation, so run the policy node with observation_timeout:=0 or a timeout longer than a
+sim step (a watchdog command between an observation and its action would be taken for it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from espo_ros.contract import EXIT_OK, EXIT_SIM_TIMEOUT, EXIT_USAGE
+from espo_ros.deploy.joints import sim_joints, sim_layout
+from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
+from espo_ros.ros.taker import SubscriptionTaker
+
+
+class Bridge:
+    def __init__(self, node, args: argparse.Namespace):
+        self.node, self.args = node, args
+        self.env = RemoteVectorEnv(node, [args.sim], step_timeout=args.timeout,
+                                   connect_timeout=args.timeout)
+        if self.env.num_envs != 1:
+            raise ValueError(f"sim {args.sim} runs {self.env.num_envs} envs; the bridge plays "
+                             "one robot: start the sim with -p num_envs:=1")
+        self.names, self.hidden = sim_joints(self.env.task)
+        self.state_pub = node.create_publisher(JointState, args.joint_states, 10)
+        self.taker = SubscriptionTaker(node)
+        self.action_sub = self.taker.subscribe(Float64MultiArray, args.action, 10)
+        print(f"sim_bridge: {self.env.task} from {args.sim}; joint states on "
+              f"{node.resolve_topic_name(args.joint_states)}, actions from "
+              f"{node.resolve_topic_name(args.action)}", flush=True)
+        print("sim_bridge: policy node joint_layout: "
+              f"[{', '.join(sim_layout(self.names, self.hidden))}]", flush=True)
+
+    def publish(self, obs: np.ndarray, stamp_ns: int) -> None:
+        nq = len(self.names)
+        shown = nq - self.hidden
+        msg = JointState(name=self.names,
+                         position=[float("nan")] * self.hidden + obs[:shown].tolist(),
+                         velocity=obs[shown:shown + nq].tolist())
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        self.state_pub.publish(msg)
+
+    def wait_for_policy(self) -> None:
+        deadline = time.monotonic() + self.args.timeout
+        while (self.state_pub.get_subscription_count() == 0
+               or self.node.count_publishers(self.args.action) == 0):
+            if time.monotonic() > deadline:
+                raise SimTimeoutError(f"no policy node subscribed to {self.args.joint_states} "
+                                      f"and publishing {self.args.action} within "
+                                      f"{self.args.timeout:g} s")
+            time.sleep(0.05)
+
+    def action(self) -> np.ndarray:
+        deadline = time.monotonic() + self.args.timeout
+        while True:
+            msgs = SubscriptionTaker.take_all(self.action_sub)
+            if msgs:
+                return np.asarray(msgs[0].data, dtype=np.float64)
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SimTimeoutError(f"no action on {self.args.action} within "
+                                      f"{self.args.timeout:g} s of an observation")
+            self.taker.wait([self.action_sub], min(left, 0.1))
+
+    def run(self) -> list[tuple[float, float, int]]:
+        self.wait_for_policy()
+        obs = self.env.reset(self.args.seed)[0]
+        episodes: list[tuple[float, float, int]] = []
+        ret = cost = 0.0
+        length = 0
+        sim_ns = 0
+        while len(episodes) < self.args.episodes:
+            SubscriptionTaker.take_all(self.action_sub)  # nothing stale answers this one
+            self.publish(obs, sim_ns)
+            act = self.action()
+            if act.shape != (self.env.act_dim,):
+                raise ValueError(f"action of {act.size} values from {self.args.action}, "
+                                 f"the sim takes {self.env.act_dim}")
+            step = self.env.step(act.reshape(1, -1))
+            sim_ns += round(self.env.dt * 1e9)
+            ret += float(step.rewards[0])
+            cost += float(step.costs[0])
+            length += 1
+            obs = step.observations[0]
+            if step.terminated[0] or step.truncated[0]:
+                episodes.append((ret, cost, length))
+                print(f"episode {len(episodes):3d}: EpRet {ret:9.2f}  EpCost {cost:8.2f}  "
+                      f"EpLen {length}", flush=True)
+                ret = cost = 0.0
+                length = 0
+        mean_ret = float(np.mean([e[0] for e in episodes]))
+        mean_cost = float(np.mean([e[1] for e in episodes]))
+        print(f"mean over {len(episodes)}: EpRet {mean_ret:.2f}  EpCost {mean_cost:.2f}",
+              flush=True)
+        return episodes
+
+
+def spin_quietly(executor: SingleThreadedExecutor) -> None:
+    """The executor thread (reset service answers, EnvSpec); Ctrl-C's shutdown ends it."""
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sim_bridge", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim", default="/espo", help="the sim node's namespace")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument("--joint-states", default="observation",
+                        help="JointState topic (the policy node's observation topic)")
+    parser.add_argument("--action", default="action", help="the policy node's action topic")
+    parser.add_argument("--timeout", type=float, default=20.0,
+                        help="seconds to wait for the sim and for each action")
+    args, ros_args = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if not 1 <= args.episodes <= 1_000_000:
+        print(f"sim_bridge: error: --episodes {args.episodes} is invalid: expected 1 to "
+              "1000000", file=sys.stderr)
+        return EXIT_USAGE
+    rclpy.init(args=["sim_bridge", *ros_args])
+    node = rclpy.create_node("sim_bridge")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=spin_quietly, args=(executor,), daemon=True)
+    spinner.start()
+    code = EXIT_OK
+    bridge = None
+    try:
+        bridge = Bridge(node, args)
+        bridge.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (SimTimeoutError, SimMismatchError) as err:
+        print(f"sim_bridge: error: {err}", file=sys.stderr)
+        code = EXIT_SIM_TIMEOUT
+    except ValueError as err:
+        print(f"sim_bridge: error: {err}", file=sys.stderr)
+        code = EXIT_USAGE
+    finally:
+        if bridge is not None:  # wait sets freed before the context, never by the GC
+            bridge.taker.close()
+            bridge.env.close()
+        executor.shutdown(timeout_sec=5)
+        spinner.join(timeout=5)  # never destroy what the executor thread still waits on
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
