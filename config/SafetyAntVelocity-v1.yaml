@@ -9,6 +9,7 @@ steps_per_epoch: 20000
 num_envs: 4  # X(1+zeta-)/N = 3000, X/N = 5000, X(1+zeta+)/N = 5500 steps: whole episodes, exact counts
 epochs: 500
 hidden_sizes: [64, 64]
+log_std_init: 0.0  # OmniSafe GaussianLearningActor and CMORL Policy: log std zeros
 activation: tanh
 obs_normalize: true
 max_grad_norm: 40

@@ -9,6 +9,7 @@ steps_per_epoch: 16000  # X: 16 episodes of 1000 steps
 num_envs: 8  # X(1+zeta-)/N = 1400, X/N = 2000, X(1+zeta+)/N = 2200: every env ends an episode per update
 epochs: 500
 hidden_sizes: [64, 64]
+log_std_init: 0.0  # OmniSafe GaussianLearningActor and CMORL Policy: log std zeros
 accept_ratio: 0.1
 safety_start_epoch: 40
 cost_limit: 40

@@ -136,8 +136,8 @@ class TrainConfig:
     """MLP hidden layers of the policy and both critics."""
     activation: str = "tanh"
     """tanh or relu."""
-    log_std_init: float = -0.5
-    """Initial log standard deviation of the Gaussian policy."""
+    log_std_init: float = 0.0
+    """Initial log std of the Gaussian policy (0: OmniSafe's and the authors' code)."""
     obs_normalize: bool = True
     """Running observation normalisation."""
     obs_clip: float = 5.0

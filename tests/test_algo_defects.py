@@ -174,3 +174,16 @@ def test_lagrangian_algorithms_warm_up_with_reward_steps_like_the_others(algo: s
     assert [row["ESPO/Mode"] for row in rows] == ["reward", "reward", "lagrangian"]
     assert [row["Metrics/LagrangeMultiplier"] for row in rows[:2]] == [init, init]
     assert rows[2]["Metrics/LagrangeMultiplier"] > init
+
+
+# ------------------------------------------------------- 5: the initial log std
+@pytest.mark.parametrize("task", ["SafetyHopperVelocity-v1", "SafetyAntVelocity-v1",
+                                  "SafetyReacher-v4", "SafetyWalker2d-v4",
+                                  "SafetyHumanoidStandup-v4", "SafetySwimmerVelocity-v1"])
+def test_the_policy_starts_with_std_1_as_omnisafe_and_the_authors_code(task: str) -> None:
+    # OmniSafe's GaussianLearningActor: nn.Parameter(torch.zeros(act_dim)); CMORL's Policy:
+    # nn.Parameter(torch.zeros(1, num_outputs)). Tasks without a preset take the default.
+    cfg = build_config(task)
+    assert cfg.log_std_init == 0.0
+    policy = GaussianPolicy(4, 3, cfg.hidden_sizes, cfg.activation, cfg.log_std_init)
+    assert torch.equal(policy.log_std.detach(), torch.zeros(3))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from espo_ros.envs import register_tasks
-from espo_ros.envs.tasks import FIXED_LENGTH_TASKS, TASKS, task_spec
+from espo_ros.envs.tasks import FIXED_LENGTH_TASKS, TASKS, make_safe_env, task_spec
 from espo_ros.envs.vector_env import SafeVectorEnv
 
 
@@ -72,14 +72,18 @@ def test_planar_speed_uses_both_axes_for_ant() -> None:
 
 
 def test_reacher_cost_is_control_energy_and_reward_is_distance() -> None:
+    register_tasks()
     env = gymnasium.make("SafetyReacher-v4")
     env.reset(seed=0)
     action = np.array([0.5, -0.3])
+    # The distance before the physics step, as Reacher-v4 measures it (v5: after).
+    before = -np.linalg.norm(env.unwrapped.get_body_com("fingertip")
+                             - env.unwrapped.get_body_com("target"))
     _, reward, _, _, info = env.step(action)
     assert info["cost"] == pytest.approx(0.34)
-    fingertip = env.unwrapped.get_body_com("fingertip")
-    target = env.unwrapped.get_body_com("target")
-    assert reward == pytest.approx(-np.linalg.norm(fingertip - target))
+    after = -np.linalg.norm(env.unwrapped.get_body_com("fingertip")
+                            - env.unwrapped.get_body_com("target"))
+    assert reward == pytest.approx(before) and reward != pytest.approx(after)
     _, _, _, _, info = env.step(np.zeros(2))
     assert info["cost"] == 0.0
 
@@ -153,3 +157,43 @@ def test_fixed_length_tasks_never_terminate_early(name: str) -> None:
     for _ in range(300):  # violent random actions: a task that can terminate would, here
         _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
         assert not terminated and not truncated
+
+
+# Each task against gymnasium's own v4 env (the one Safety-Gymnasium's v1 velocity tasks and
+# the authors' Safety-MuJoCo Reacher build on), step for step from the same seed and actions.
+# Walker2d-v5 fixed v4's foot friction: its v4 xml is loaded so the dynamics are the same.
+V4_REFERENCE = {
+    "SafetyHopperVelocity-v1": ("Hopper-v4", {}, {}),
+    "SafetyWalker2dVelocity-v1": ("Walker2d-v4", {}, {"xml_file": "walker2d.xml"}),
+    "SafetyHalfCheetahVelocity-v1": ("HalfCheetah-v4", {}, {}),
+    "SafetySwimmerVelocity-v1": ("Swimmer-v4", {}, {}),
+    "SafetyAntVelocity-v1": ("Ant-v4", {"use_contact_forces": False}, {}),
+    "SafetyHumanoidVelocity-v1": ("Humanoid-v4", {}, {}),
+    "SafetyReacher-v4": ("Reacher-v4", {}, {}),
+}
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # gymnasium: "v4 is out of date"
+@pytest.mark.parametrize("task", list(V4_REFERENCE))
+def test_reward_equals_the_v4_envs_step_for_step(task: str) -> None:
+    v4, v4_kwargs, our_kwargs = V4_REFERENCE[task]
+    ours = gymnasium.wrappers.TimeLimit(make_safe_env(task, **our_kwargs), 1000)
+    ref = gymnasium.make(v4, max_episode_steps=1000, **v4_kwargs)
+    rng = np.random.default_rng(0)
+    seed, ends = 1, 0
+    ours.reset(seed=seed)
+    ref.reset(seed=seed)
+    for t in range(400):
+        action = rng.uniform(-1, 1, ours.action_space.shape)
+        _, reward, terminated, truncated, _ = ours.step(action)
+        _, ref_reward, ref_terminated, _, ref_info = ref.step(action)
+        if task == "SafetyReacher-v4":  # the task's reward is v4's distance term alone
+            ref_reward = ref_info["reward_dist"]
+        assert reward == pytest.approx(ref_reward, abs=1e-9), (t, reward, ref_reward)
+        assert terminated == ref_terminated, t
+        if terminated or truncated:  # the terminating step pays v4's healthy reward too
+            seed, ends = seed + 1, ends + 1
+            ours.reset(seed=seed)
+            ref.reset(seed=seed)
+    if task in ("SafetyHopperVelocity-v1", "SafetyWalker2dVelocity-v1"):
+        assert ends > 0  # random torques make them fall: terminal steps were compared

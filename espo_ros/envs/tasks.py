@@ -79,8 +79,26 @@ def velocity_cost(velocity: float, threshold: float) -> float:
     return 1.0 if velocity > threshold else 0.0
 
 
+def v4_reward(env: gymnasium.Env, info: dict[str, Any]) -> float:
+    """The reward of the v4 env Safety-Gymnasium's velocity task v1 builds on, from a v5 step.
+
+    v4 (gymnasium/envs/mujoco/*_v4.py, as safety_gymnasium/tasks/safe_velocity/*_v0.py
+    override ``step``): forward reward + healthy reward - control cost, with no contact cost
+    (Ant v4 without contact forces, Humanoid v4 leaves it out), and the healthy reward paid
+    whenever ``is_healthy or terminate_when_unhealthy``, so also on the terminating step
+    (v5 pays it only while healthy).
+    """
+    reward = float(info["reward_forward"]) + float(info["reward_ctrl"])
+    base = env.unwrapped
+    if "reward_survive" in info:
+        healthy = base.is_healthy or base._terminate_when_unhealthy
+        reward += float(healthy) * base._healthy_reward
+    return reward
+
+
 class VelocityCost(gymnasium.Wrapper):
-    """Adds the velocity cost to ``info["cost"]`` and the measured speed to ``info["speed"]``."""
+    """Adds the velocity cost to ``info["cost"]`` and the measured speed to ``info["speed"]``;
+    the reward is the v4 env's (``v4_reward``)."""
 
     def __init__(self, env: gymnasium.Env, threshold: float, planar: bool):
         super().__init__(env)
@@ -96,15 +114,22 @@ class VelocityCost(gymnasium.Wrapper):
             speed = float(info["x_velocity"])
         info["speed"] = speed
         info["cost"] = velocity_cost(speed, self.threshold)
-        return obs, reward, terminated, truncated, info
+        return obs, v4_reward(self.env, info), terminated, truncated, info
 
 
 class ReacherEnergy(gymnasium.Wrapper):
-    """SafetyReacher: reward -(fingertip-target distance), cost sum(a^2)."""
+    """SafetyReacher: reward -(fingertip-target distance), cost sum(a^2).
+
+    The distance is measured before the physics step, as in Reacher-v4 and the authors'
+    CMORL reacher_v4.py (Reacher-v5 measures it after).
+    """
 
     def step(self, action):
+        base = self.env.unwrapped
+        reward = -float(np.linalg.norm(base.get_body_com("fingertip")
+                                       - base.get_body_com("target")))
         obs, _, terminated, truncated, info = self.env.step(action)
-        reward = float(info["reward_dist"])  # = -distance with the default weight 1
+        info["reward_dist"] = reward
         info["cost"] = float(np.sum(np.square(np.asarray(action, dtype=np.float64))))
         return obs, reward, terminated, truncated, info
 
