@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from espo_ros.algo.buffer import Batch
 from espo_ros.algo.networks import GaussianPolicy
-from espo_ros.algo.policy_steps import TRPOStep
+from espo_ros.algo.policy_steps import PPOStep, TRPOStep
 from espo_ros.algo.trainer import JC_EPISODES, JC_RATE, Trainer
 from espo_ros.algo.trpo import mean_kl
 from espo_ros.config import ConfigError, build_config
@@ -187,3 +188,70 @@ def test_the_policy_starts_with_std_1_as_omnisafe_and_the_authors_code(task: str
     assert cfg.log_std_init == 0.0
     policy = GaussianPolicy(4, 3, cfg.hidden_sizes, cfg.activation, cfg.log_std_init)
     assert torch.equal(policy.log_std.detach(), torch.zeros(3))
+
+
+# ------------------------------------------------------------ 6: numerical guards
+class NaNObservationEnv(SafeVectorEnv):
+    """A real env whose observation of env 0 is NaN at one vector step (a broken sim)."""
+
+    nan_at = 5
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.steps = 0
+
+    def step(self, actions):
+        step = super().step(actions)
+        self.steps += 1
+        if self.steps == self.nan_at:
+            step.observations[0, 1] = math.nan
+        return step
+
+
+def flat(module: torch.nn.Module) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1).clone() for p in module.parameters()])
+
+
+@pytest.mark.parametrize("algo", ["espo", "ppo_lag"])
+def test_a_nan_observation_skips_its_update_and_never_reaches_the_normaliser(
+        algo: str) -> None:
+    cfg = build_config("SafetyHopperVelocity-v1", overrides={
+        "algo": algo, "epochs": 2, "steps_per_epoch": 400, "num_envs": 2, "critic_iters": 1,
+        "ppo_iters": 2})
+    trainer = Trainer(cfg, NaNObservationEnv(cfg.task, cfg.num_envs))
+    before = {name: flat(m) for name, m in (("policy", trainer.policy),
+                                            ("critic_r", trainer.critic_r))}
+    first = trainer.train_epoch()
+    assert np.isfinite(trainer.normalizer.mean).all()
+    assert np.isfinite(trainer.normalizer.var).all()
+    assert first["Train/NonFiniteObs"] == 1 and first["Train/UpdateSkipped"] is True
+    for name, m in (("policy", trainer.policy), ("critic_r", trainer.critic_r)):
+        assert torch.equal(flat(m), before[name]), name  # nothing moved
+    second = trainer.train_epoch()  # the next batch is finite: a normal update
+    assert second["Train/UpdateSkipped"] is False and second["Train/SkippedUpdates"] == 1
+    assert torch.isfinite(flat(trainer.policy)).all()
+    assert not torch.equal(flat(trainer.policy), before["policy"])
+
+
+def test_ppo_refuses_a_non_finite_loss_and_keeps_policy_and_optimiser() -> None:
+    torch.manual_seed(0)
+    policy = GaussianPolicy(6, 2, (16,), "tanh", 0.0)
+    cfg = build_config(overrides={"ppo_iters": 3})
+    step = PPOStep(cfg, policy, torch.Generator().manual_seed(1))
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(256, 6, generator=gen)
+    with torch.no_grad():
+        act, logp = policy.sample(obs, gen)
+    logp[7] = -1e30  # finite, but its ratio exp(log_prob - logp) overflows to inf
+    adv = torch.randn(256, generator=gen)
+    before = flat(policy)
+    step.ascend(Batch(obs, act, logp, adv, adv, adv, adv, 0.0), adv, None)
+    assert step.non_finite and step.metrics()["Train/LineSearchAccepted"] is False
+    assert torch.equal(flat(policy), before)
+    assert step.opt.state_dict()["state"] == {}  # Adam's moments as before the update
+
+
+def test_cg_damping_must_be_positive() -> None:
+    with pytest.raises(ConfigError, match="cg_damping"):
+        build_config(overrides={"cg_damping": 0.0})
+    assert build_config(overrides={"cg_damping": 1e-3}).cg_damping == 1e-3

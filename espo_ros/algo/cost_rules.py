@@ -43,6 +43,11 @@ class CostRule:
         """The policy step of the update in ``mode`` (and the rule's own state before it)."""
         raise NotImplementedError
 
+    def skip(self, step: PolicyStep, mode: str) -> None:
+        """An update skipped for non-finite data: its mode is reported, nothing moves."""
+        self._mode = mode
+        step.skip()
+
     @property
     def multiplier(self) -> float:
         """The Lagrange multiplier; rules without one report the unused initial value.

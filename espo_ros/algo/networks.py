@@ -62,10 +62,20 @@ class RunningNormalizer:
         self.clip = clip
         self.enabled = enabled
 
-    def update(self, batch: np.ndarray) -> None:
-        if not self.enabled:
-            return
+    def update(self, batch: np.ndarray) -> int:
+        """Adds the finite rows of ``batch``; returns how many rows were not finite.
+
+        A NaN or inf observation would poison the statistics for the rest of the run, so it
+        never enters them (the trainer skips the update whose batch holds it).
+        """
         batch = np.asarray(batch, dtype=np.float64).reshape(-1, self.mean.shape[0])
+        finite = np.isfinite(batch).all(axis=1)
+        dropped = int(batch.shape[0] - finite.sum())
+        if not self.enabled:
+            return dropped
+        batch = batch[finite]
+        if batch.shape[0] == 0:
+            return dropped
         b_mean, b_var, b_count = batch.mean(0), batch.var(0), batch.shape[0]
         delta = b_mean - self.mean
         total = self.count + b_count
@@ -73,6 +83,7 @@ class RunningNormalizer:
         m2 = self.var * self.count + b_var * b_count + delta ** 2 * self.count * b_count / total
         self.var = m2 / total
         self.count = total
+        return dropped
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if not self.enabled:

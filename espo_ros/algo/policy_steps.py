@@ -5,6 +5,8 @@ Symbols (g_r, g_c, ...) as defined in espo_ros/algo/manipulation.py.
 
 from __future__ import annotations
 
+import copy
+import math
 from collections.abc import Callable
 from typing import ClassVar, NamedTuple
 
@@ -60,6 +62,8 @@ class PolicyStep:
         self.policy = policy
         self.shuffle = shuffle
         self._last: Metrics = {}
+        self.non_finite = False
+        """Whether the last step was refused for a non-finite loss or step (policy kept)."""
 
     def directions(self, batch: Batch) -> Directions:
         """g_r (improves reward) and g_c (ascent on -J_c) and the conflict signal."""
@@ -91,6 +95,12 @@ class PolicyStep:
         """KL, step fraction, line-search outcome and policy loss of the last step."""
         return dict(self._last)
 
+    def skip(self) -> None:
+        """Reports a step not taken (the update was skipped for non-finite data)."""
+        self.non_finite = True
+        self._last = {"Train/KL": 0.0, "Train/StepFraction": 0.0,
+                      "Train/LineSearchAccepted": False, "Loss/Loss_pi": math.nan}
+
     def stateful(self) -> dict[str, object]:
         """What a checkpoint must hold of this part, by name."""
         return {}
@@ -111,6 +121,10 @@ class TRPOStep(PolicyStep):
     def follow(self, batch: Batch, direction: torch.Tensor,
                objectives: dict[str, Objective]) -> None:
         cfg = self.cfg
+        if not bool(torch.isfinite(direction).all()):
+            self.skip()
+            return
+        self.non_finite = False
         result = line_search(
             self.policy, direction, batch.obs,
             surrogates={k: o.value for k, o in objectives.items()},
@@ -147,6 +161,10 @@ class PPOStep(PolicyStep):
             old_mean, old_std = dist.loc.clone(), dist.scale.clone()
         n = batch.obs.shape[0]
         clip, loss_val, kl = cfg.ppo_clip, 0.0, 0.0
+        # Kept to undo the passes if a loss turns non-finite (an overflowing ratio).
+        params = [p.detach().clone() for p in self.policy.parameters()]
+        opt_state = copy.deepcopy(self.opt.state_dict())
+        self.non_finite = False
         for _ in range(cfg.ppo_iters):
             perm = torch.randperm(n, generator=self.shuffle)
             for start in range(0, n, cfg.ppo_batch_size):
@@ -156,11 +174,21 @@ class PPOStep(PolicyStep):
                 surr = torch.min(ratio * adv[idx],
                                  torch.clamp(ratio, 1 - clip, 1 + clip) * adv[idx])
                 loss = -surr.mean()
+                if not bool(torch.isfinite(loss)):
+                    break
                 self.opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.opt.step()
                 loss_val = loss.item()
+            if not (bool(torch.isfinite(loss))
+                    and all(bool(torch.isfinite(p).all()) for p in self.policy.parameters())):
+                with torch.no_grad():
+                    for p, old in zip(self.policy.parameters(), params):
+                        p.copy_(old)
+                self.opt.load_state_dict(opt_state)
+                self.skip()
+                return
             with torch.no_grad():  # summed over action dimensions, as OmniSafe's PPO
                 kl = float(mean_kl(self.policy, batch.obs, old_mean, old_std, "sum"))
             if kl > cfg.ppo_target_kl:

@@ -211,7 +211,7 @@ def load_state(trainer: Trainer, tensors: dict[str, torch.Tensor],
     # envs, running episodes, the normaliser it updated, the last observation.
     normalizer = {name: obj.state() for name, obj in trainer.stateful().items()
                   if isinstance(obj, RunningNormalizer)}
-    trainer.resume_at({k: meta[k] for k in trainer.counters()})
+    trainer.resume_at({k: meta[k] for k in trainer.counters() if k in meta})
     envs = {k[len("envs."):]: v.numpy() for k, v in tensors.items() if k.startswith("envs.")}
     if "obs_norm" not in tensors or not snapshot.restore(trainer.env, envs,
                                                          meta.get("envs") or {}):

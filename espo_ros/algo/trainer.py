@@ -9,6 +9,7 @@ x_c, zeta+, zeta-, X) are defined in espo_ros/algo/manipulation.py.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -20,7 +21,7 @@ from espo_ros.algo.cost_rules import CostRule
 from espo_ros.algo.manipulation import SampleManipulation
 from espo_ros.algo.metrics import Metrics, merge_metrics
 from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer, seeded_networks
-from espo_ros.algo.policy_steps import PolicyStep
+from espo_ros.algo.policy_steps import Directions, PolicyStep
 from espo_ros.algo.registry import COST_RULES, POLICY_STEPS
 from espo_ros.config import TrainConfig
 from espo_ros.envs.tasks import EPISODE_STEPS, FIXED_LENGTH_TASKS
@@ -48,6 +49,11 @@ def build_parts(cfg: TrainConfig, policy: GaussianPolicy, shuffle: torch.Generat
                                      if POLICY_STEPS.get(n).follows_directions))
     sampler = SampleManipulation.from_config(cfg, num_envs)
     return step, COST_RULES.get(spec.cost_rule)(cfg, sampler), sampler
+
+
+def batch_is_finite(batch: Batch) -> bool:
+    """Whether every tensor of the batch is finite (the update may use it)."""
+    return all(bool(torch.isfinite(t).all()) for t in batch if isinstance(t, torch.Tensor))
 
 
 class Trainer:
@@ -79,12 +85,14 @@ class Trainer:
         self._obs_norm: np.ndarray | None = None
         self._start_time = time.perf_counter()
         self._clipped = 0
+        self._non_finite_obs = 0
+        self.skipped_updates = 0
 
     # ----------------------------------------------------------------- rollout
     def reset_envs(self, seed: int | None = None) -> None:
         obs = self.env.reset(self.cfg.seed if seed is None else seed)
         self.episodes.drop_running()
-        self.normalizer.update(obs)
+        self._non_finite_obs += self.normalizer.update(obs)
         self._obs_norm = self.normalizer.normalize(obs)
 
     def collect(self, vector_steps: int) -> None:
@@ -93,13 +101,16 @@ class Trainer:
             self.reset_envs()
         for _ in range(vector_steps):
             obs_norm = self._obs_norm
+            # A non-finite observation (its update is skipped) is acted on at the mean.
+            acting = obs_norm if np.isfinite(obs_norm).all() else np.nan_to_num(
+                obs_norm, nan=0.0, posinf=0.0, neginf=0.0)
             with torch.no_grad():
-                act, logp = self.policy.sample(torch.as_tensor(obs_norm, dtype=torch.float32),
+                act, logp = self.policy.sample(torch.as_tensor(acting, dtype=torch.float32),
                                                self.sample_gen)
             act_np = act.numpy()
             step = self.env.step(act_np.astype(np.float64))
             self._clipped += step.clipped_actions
-            self.normalizer.update(step.observations)
+            self._non_finite_obs += self.normalizer.update(step.observations)
             new_norm = self.normalizer.normalize(step.observations)
             next_norm = new_norm.copy()
             for i, final_obs in step.final_observations.items():
@@ -133,6 +144,14 @@ class Trainer:
             return rate, JC_RATE
         return float(np.mean([c for _, c, _ in self.episodes.recent])), JC_WINDOW
 
+    def finite_directions(self, batch: Batch, j_c: float) -> Directions | None:
+        """The batch's directions, or None where the batch, J_c or a direction is not finite."""
+        if not (math.isfinite(j_c) and batch_is_finite(batch)):
+            return None
+        dirs = self.policy_step.directions(batch)
+        finite = bool(torch.isfinite(dirs.g_r).all() and torch.isfinite(dirs.g_c).all())
+        return dirs if finite else None
+
     # ---------------------------------------------------------------- critics
     def update_critics(self, batch: Batch) -> tuple[float, float]:
         losses = []
@@ -161,16 +180,17 @@ class Trainer:
         t0 = time.perf_counter()
         self.buffer.clear()
         self.episodes.new_epoch()
-        self._clipped = 0
+        self._clipped = self._non_finite_obs = 0
         self.collect(self.sampler.first_count(epoch) // n)
         t_rollout = time.perf_counter() - t0
 
         j_c, j_c_source = self.episode_cost_estimate()
         mode = self.cost_rule.mode(j_c, epoch)
         batch = self.finish_batch()
-        dirs = self.policy_step.directions(batch)
+        dirs = self.finite_directions(batch, j_c)
         decision = dirs  # the conflict that sets the sample count (logged as AtDecision)
-        extra = self.sampler.top_up(epoch, j_c, mode, dirs.conflict, len(self.buffer))
+        extra = self.sampler.top_up(epoch, j_c, mode, bool(dirs and dirs.conflict),
+                                    len(self.buffer))
         if extra:
             # Sample manipulation: the conflict seen now buys this update more samples,
             # collected with the same policy; both directions are recomputed on all of them.
@@ -178,10 +198,17 @@ class Trainer:
             self.collect(extra // n)
             t_rollout += time.perf_counter() - t1
             batch = self.finish_batch()
-            dirs = self.policy_step.directions(batch)
+            dirs = self.finite_directions(batch, j_c)
 
-        self.cost_rule.update(self.policy_step, batch, mode, dirs, j_c)
-        loss_vr, loss_vc = self.update_critics(batch)
+        # A non-finite batch or step (a NaN observation, an overflowing ratio) skips the
+        # update: policy, critics and multiplier stay as they were; counted and logged.
+        if dirs is None:
+            self.cost_rule.skip(self.policy_step, mode)
+        else:
+            self.cost_rule.update(self.policy_step, batch, mode, dirs, j_c)
+        skipped = self.policy_step.non_finite
+        loss_vr, loss_vc = (math.nan, math.nan) if skipped else self.update_critics(batch)
+        self.skipped_updates += int(skipped)
 
         # The row: the loop's own metrics, then each part's report, the wall clock last.
         ep_ret, ep_cost, ep_len, _ = self.episodes.epoch_means()
@@ -190,11 +217,14 @@ class Trainer:
             "Metrics/EpRet": ep_ret, "Metrics/EpCost": ep_cost, "Metrics/EpLen": ep_len,
             "Metrics/EpisodesFinished": len(self.episodes.finished),
             "Metrics/CostLimit": cfg.cost_limit, "Train/ClippedActions": self._clipped,
+            "Train/NonFiniteObs": self._non_finite_obs, "Train/UpdateSkipped": skipped,
+            "Train/SkippedUpdates": self.skipped_updates,
             "Loss/Loss_reward_critic": loss_vr, "Loss/Loss_cost_critic": loss_vc,
             "ESPO/Jc": j_c, "ESPO/JcSource": j_c_source,
-            "ESPO/ConflictCosine": dirs.cosine, "ESPO/Conflict": dirs.conflict,
-            "ESPO/ConflictCosineAtDecision": decision.cosine,
-            "ESPO/ConflictAtDecision": decision.conflict,
+            "ESPO/ConflictCosine": dirs.cosine if dirs else math.nan,
+            "ESPO/Conflict": bool(dirs and dirs.conflict),
+            "ESPO/ConflictCosineAtDecision": decision.cosine if decision else math.nan,
+            "ESPO/ConflictAtDecision": bool(decision and decision.conflict),
         }
         t_epoch = time.perf_counter() - t0
         times: Metrics = {
@@ -231,13 +261,15 @@ class Trainer:
     def counters(self) -> dict[str, int]:
         """The run's position: updates done, env steps taken, size of the next update."""
         return {"epoch": self.epoch, "total_steps": self.total_steps,
-                "next_samples": self.sampler.next_samples}
+                "next_samples": self.sampler.next_samples,
+                "skipped_updates": self.skipped_updates}
 
     def resume_at(self, counters: dict[str, int]) -> None:
         """Continues from ``counters()`` of a saved run, envs from a fresh seeded reset."""
         self.epoch = int(counters["epoch"])
         self.total_steps = int(counters["total_steps"])
         self.sampler.next_samples = int(counters["next_samples"])
+        self.skipped_updates = int(counters.get("skipped_updates", 0))  # older checkpoints
         # Seeded by the epoch, so resumed episodes differ from the first ones.
         self.reset_envs(self.cfg.seed + 7919 * self.epoch)
 
