@@ -10,13 +10,19 @@ from pathlib import Path
 from mcap.exceptions import McapError
 
 from espo_ros.config import ALGORITHMS, ConfigError, build_config, parse_set_options
-from espo_ros.contract import EXIT_INTERRUPTED, EXIT_RECORD_INCOMPLETE, EXIT_USAGE
+from espo_ros.contract import (
+    EXIT_INTERRUPTED,
+    EXIT_RECORD_INCOMPLETE,
+    EXIT_TERMINATED,
+    EXIT_USAGE,
+)
 from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.record.reader import check_input_file, inspect, recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
+from espo_ros.run.signals import Terminated
 
 
 def add_train_options(parser: argparse.ArgumentParser) -> None:
@@ -264,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, LookupError, OSError, McapError) as err:  # task, checkpoint, file, domain
         print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
+    except Terminated:  # SIGTERM in an in-process run (espo_ros/run/signals.py)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 

@@ -1,9 +1,10 @@
 """learner_node: runs the espo trainer with sim nodes as its environments.
 
 Every TrainConfig setting is a ROS parameter of the same name (``espo train --set`` and the
-YAML presets use the same names). Publishes learner/stats (UpdateStats, one per update) and
-learner/policy (PolicyCheckpoint, latched). Exits non-zero with a clear message when a sim
-stops answering within step_timeout.
+YAML presets use the same names). Publishes learner/stats (UpdateStats, one per update),
+learner/policy (PolicyCheckpoint, latched) and learner/run_info (RunInfo, latched: settings,
+versions, commit and session, for any recorder). Progress lines go through the node's
+logger. Exits non-zero with a clear message when a sim stops answering within step_timeout.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 from pathlib import Path
 
 import rclpy
-from espo_msgs.msg import PolicyCheckpoint, UpdateStats
+from espo_msgs.msg import PolicyCheckpoint, RunInfo, UpdateStats
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
@@ -34,6 +35,7 @@ from espo_ros.config import (
     build_config,
     field_docs,
     load_overrides,
+    task_of_config_file,
 )
 from espo_ros.contract import (
     EXIT_NO_RECORDER,
@@ -41,14 +43,16 @@ from espo_ros.contract import (
     EXIT_SIM_TIMEOUT,
     EXIT_USAGE,
     LEARNER_POLICY,
+    LEARNER_RUN_INFO,
     LEARNER_STATS,
     SIM_TRANSITIONS,
     in_namespace,
 )
 from espo_ros.protocol import Signer
 from espo_ros.record.fields import policy_fields
-from espo_ros.ros.convert import stats_msg, to_msg
-from espo_ros.ros.node_help import parameter_error, print_help_if_asked
+from espo_ros.record.metadata import run_metadata
+from espo_ros.ros.convert import run_info_msg, stats_msg, to_msg
+from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.run.folder import RunFolder, default_run_name
@@ -68,16 +72,18 @@ class LearnerNode(Node):
             description="checkpoint to continue from", **fixed))
         self.declare_parameter("sim_namespaces", [self.get_namespace()], ParameterDescriptor(
             description="namespaces of the sim nodes whose envs this learner uses", **fixed))
-        self.declare_parameter("step_timeout", 10.0, ParameterDescriptor(
-            description="seconds to wait for a sim's answer before failing", **fixed))
-        self.declare_parameter("connect_timeout", 30.0, ParameterDescriptor(
-            description="seconds to wait for the sim nodes at start", **fixed))
+        self.step_timeout = declare_seconds(
+            self, "step_timeout", 10.0, "seconds to wait for a sim's answer before failing",
+            0.001, 3600.0)
+        self.connect_timeout = declare_seconds(
+            self, "connect_timeout", 30.0, "seconds to wait for the sim nodes at start", 0.001,
+            3600.0)
         self.declare_parameter("key_file", "", ParameterDescriptor(
             description="run key (0600 file): commands and resets are signed with it and "
                         "only answers signed with it are used (empty: unsigned)", **fixed))
-        self.declare_parameter("resend_after", 0.5, ParameterDescriptor(
-            description="seconds without an answer before a command is sent again",
-            **fixed))
+        self.resend_after = declare_seconds(
+            self, "resend_after", 0.5, "seconds without an answer before a command is sent "
+            "again", 0.001, 3600.0)
         self.declare_parameter("wait_for_recorder", False, ParameterDescriptor(
             description="wait (connect_timeout) until a recorder subscribes to every run "
                         "topic before the first step, so the record starts at step 0",
@@ -87,6 +93,7 @@ class LearnerNode(Node):
         self.stats_pub = self.create_publisher(UpdateStats, LEARNER_STATS, STATS_QOS)
         self.policy_pub = self.create_publisher(PolicyCheckpoint, LEARNER_POLICY,
                                                 LATCHED_QOS)
+        self.run_info_pub = self.create_publisher(RunInfo, LEARNER_RUN_INFO, LATCHED_QOS)
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -109,7 +116,7 @@ class LearnerNode(Node):
             if self.param(name) is not None:
                 given[name] = self.param(name)
         config_file = self.param("config_file") or None
-        file_task = load_overrides(config_file).get("task") if config_file else None
+        file_task = task_of_config_file(config_file) if config_file else None
         # Bad values fail here, in one line, not after the connect timeout.
         build_config(given.get("task") or file_task or DEFAULT_TASK, config_file, given)
         return given, file_task
@@ -143,8 +150,15 @@ class LearnerNode(Node):
         self.cfg = cfg
         return cfg
 
+    def publish_run_info(self, cfg: TrainConfig, session_id: int, signer: Signer) -> None:
+        """What this run is, latched (a late recorder gets it): once the settings are
+        resolved; the session id is the env's, fixed before its first reset."""
+        self.run_info_pub.publish(run_info_msg(
+            run_metadata(cfg, "ros", sys.argv), session_id, self.get_fully_qualified_name(),
+            self.get_clock().now().nanoseconds, signer))
+
     def publish_update(self, row: Metrics) -> None:
-        self.stats_pub.publish(stats_msg(row))
+        self.stats_pub.publish(stats_msg(row, self.get_clock().now().nanoseconds))
 
     def publish_policy(self, trainer: Trainer) -> None:
         payload = policy_payload(trainer)  # safetensors of policy + normaliser, never pickle
@@ -155,9 +169,16 @@ class LearnerNode(Node):
         """Waits (bounded) until subscribers such as the recorder have the last messages."""
         if not self.context.ok():
             return
+        # One deadline for both: a dead recorder still counts as a subscriber until its
+        # liveliness lapses, and must not hold the stop up twice.
+        deadline = time.monotonic() + timeout
         try:
             for pub in (self.stats_pub, self.policy_pub):
-                pub.wait_for_all_acked(Duration(seconds=timeout))
+                if pub.get_subscription_count() == 0:
+                    continue
+                left = deadline - time.monotonic()
+                if left <= 0 or not pub.wait_for_all_acked(Duration(seconds=left)):
+                    break
         except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
             pass
 
@@ -189,13 +210,13 @@ def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float) -
 def run(node: LearnerNode) -> int:
     signer = Signer.from_key_file(node.param("key_file") or None)
     env = RemoteVectorEnv(node, list(node.param("sim_namespaces")),
-                          step_timeout=float(node.param("step_timeout")),
-                          connect_timeout=float(node.param("connect_timeout")),
-                          signer=signer, resend_after=float(node.param("resend_after")))
+                          step_timeout=node.step_timeout, connect_timeout=node.connect_timeout,
+                          signer=signer, resend_after=node.resend_after)
     try:
         cfg = node.configure(env.task, env.num_envs)
+        node.publish_run_info(cfg, env.session_id, signer)
         if node.param("wait_for_recorder"):
-            wait_for_recorder(node, env, float(node.param("connect_timeout")))
+            wait_for_recorder(node, env, node.connect_timeout)
         return train_with(node, env, cfg)
     finally:
         env.close()
@@ -214,7 +235,8 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
         node.publish_update(row)
         node.publish_policy(trainer)
 
-    run_training(trainer, folder, resume, extra_callbacks=[after_update])
+    run_training(trainer, folder, resume, extra_callbacks=[after_update],
+                 progress_line=log.info)
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
     rejected = sum(env.rejected.values())
     if rejected or env.resent:

@@ -19,6 +19,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -101,8 +103,9 @@ class SimNode(Node):
         # Idle time and leases on the steady clock: with use_sim_time the ROS clock is the
         # sim's own /clock, which stands still exactly when no command comes.
         self.last_command_ns = time.monotonic_ns()
-        if self.params.idle_timeout > 0:
-            self.create_timer(1.0, self.check_idle)
+        if self.params.idle_timeout > 0:  # the timer too: a ROS-time one would never fire
+            self.create_timer(1.0, self.check_idle,
+                              clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.publish_spec()
         first = self.params.env_index_offset
         last = first + self.params.num_envs - 1

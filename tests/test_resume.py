@@ -93,7 +93,7 @@ def test_stopped_and_resumed_run_equals_a_run_that_never_stopped(tmp_path: Path,
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 128 + sig, err  # 130 for SIGINT, 143 for SIGTERM
     assert "Traceback" not in err
     _, meta = load_checkpoint(cut / "checkpoint.safetensors")
     assert n <= meta["epoch"] < 2 * n  # the last finished update, never a half one

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import re
 
+from rcl_interfaces.msg import ParameterDescriptor
+
 
 def print_help_if_asked(argv: list[str], prog: str, doc: str | None,
                         parameters: list[str]) -> bool:
@@ -54,3 +56,17 @@ def parameter_error(err: Exception) -> str:
     else:
         line = f"parameter error: {text}"
     return " ".join(line.split())  # values and reasons may hold newlines: keep one line
+
+
+def declare_seconds(node, name: str, default: float, description: str, low: float,
+                    high: float) -> float:
+    """A read-only duration parameter that takes an integer too ("step_timeout:=5" is 5.0),
+    checked to ``low <= value <= high`` (NaN fails) with a one-line ValueError."""
+    node.declare_parameter(name, float(default), ParameterDescriptor(
+        description=f"{description} ({low:g} to {high:g} s)", read_only=True,
+        dynamic_typing=True))
+    value = node.get_parameter(name).value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"parameter {name}:={value} is invalid; expected a number of seconds, "
+                         f"{low:g} <= {name} <= {high:g}")
+    return float(value)

@@ -23,10 +23,12 @@ from espo_ros.algo.trainer import Callback, Trainer
 from espo_ros.config import ConfigError, TrainConfig, build_config
 from espo_ros.run.folder import (
     RunFolder,
+    format_progress,
     progress_printer,
     resolve_checkpoint,
     short_epoch_warning,
 )
+from espo_ros.run.signals import raise_terminated
 
 
 def nothing_to_do(done: int, epochs: int) -> str:
@@ -59,19 +61,21 @@ def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> T
 
 
 def _sigterm_as_interrupt() -> Callable[[], None]:
-    """SIGTERM raises KeyboardInterrupt in the loop (so it checkpoints like Ctrl-C) where
+    """SIGTERM raises Terminated, a KeyboardInterrupt, in the loop (so it checkpoints like
+    Ctrl-C) where
     nobody else handles it; returns what puts the old handler back."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
     old = signal.getsignal(signal.SIGTERM)
     if old is not signal.SIG_DFL:  # the learner node has its own handler
         return lambda: None
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, raise_terminated)
     return lambda: signal.signal(signal.SIGTERM, old)
 
 
 def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
-                 extra_callbacks: list[Callback] | None = None) -> None:
+                 extra_callbacks: list[Callback] | None = None,
+                 progress_line: Callable[[str], object] | None = None) -> None:
     """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints.
 
     Ends after ``cfg.epochs`` updates, or after the update whose callback returned False.
@@ -81,6 +85,7 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
     saved: after each update the loop keeps a copy of the trainer's state (0.4-1.5 MB,
     tens of milliseconds with 16 envs) and writes that copy. A resumed run first drops the
     progress rows the checkpoint has not seen (a run that went on after it).
+    ``progress_line`` takes each update's progress line (a node's logger); default stdout.
     """
     cfg = trainer.cfg
     # Process-wide, so it is set here by the run and not by the Trainer: 1 thread keeps
@@ -112,8 +117,9 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
 
     # The progress line comes last: once it shows, the update is in progress.csv, published
     # (or recorded) and kept for the checkpoint.
-    trainer.on_update += [folder.write_row, *(extra_callbacks or []), keep,
-                          progress_printer(cfg)]
+    show = (progress_printer(cfg) if progress_line is None
+            else lambda row: progress_line(format_progress(row, cfg)))
+    trainer.on_update += [folder.write_row, *(extra_callbacks or []), keep, show]
     restore_sigterm = _sigterm_as_interrupt()
     try:
         while trainer.epoch < cfg.epochs:
