@@ -156,6 +156,10 @@ class TrainConfig:
     """PPO minibatch size."""
     ppo_lr: float = 3e-4
     """PPO Adam learning rate."""
+    ppo_lr_decay: bool = True
+    """PPO's learning rate falls linearly to 0 over the epochs (OmniSafe's linear_lr_decay)."""
+    ppo_critic_lr: float = 3e-4
+    """Adam lr of the critics PPO trains inside its passes (OmniSafe PPOLag's critic lr)."""
     ppo_target_kl: float = 0.02
     """PPO stops its passes when the mean KL exceeds this."""
     torch_threads: int = 1

@@ -91,6 +91,8 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "ppo_iters": (_count(1, MAX_ITERS), f"an integer, 1 <= ppo_iters <= {MAX_ITERS}"),
     "ppo_batch_size": (_count(1, MAX_STEPS), f"an integer, 1 <= ppo_batch_size <= {MAX_STEPS}"),
     "ppo_lr": (lambda v: _F(v) and v > 0.0, "a finite ppo_lr > 0"),
+    "ppo_lr_decay": (lambda v: isinstance(v, bool), "true or false"),
+    "ppo_critic_lr": (lambda v: _F(v) and v > 0.0, "a finite ppo_critic_lr > 0"),
     "ppo_target_kl": (lambda v: _real(v) and v > 0.0, "ppo_target_kl > 0 (inf: no early stop)"),
     "torch_threads": (_count(1, 256), "an integer, 1 <= torch_threads <= 256"),
     "checkpoint_every": (_count(1, MAX_EPOCHS),

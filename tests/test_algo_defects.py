@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from espo_ros.algo.buffer import Batch
+from espo_ros.algo.cost_rules import Lagrangian
 from espo_ros.algo.networks import GaussianPolicy
 from espo_ros.algo.policy_steps import PPOStep, TRPOStep
 from espo_ros.algo.trainer import JC_EPISODES, JC_RATE, Trainer
@@ -255,3 +256,51 @@ def test_cg_damping_must_be_positive() -> None:
     with pytest.raises(ConfigError, match="cg_damping"):
         build_config(overrides={"cg_damping": 0.0})
     assert build_config(overrides={"cg_damping": 1e-3}).cg_damping == 1e-3
+
+
+# ---------------------------------------------------- 8: PPO-Lagrangian's critics
+def test_ppo_lag_trains_its_critics_inside_its_passes_as_omnisafes_ppolag() -> None:
+    cfg = build_config("SafetyHopperVelocity-v1", overrides={
+        "algo": "ppo_lag", "epochs": 4, "steps_per_epoch": 256, "num_envs": 2,
+        "ppo_iters": 3, "ppo_target_kl": math.inf})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, cfg.num_envs))
+    # OmniSafe PPOLag.yaml: critic lr 3e-4, batch_size 64, update_iters 40 (critics and actor
+    # in the same loop), linear_lr_decay True for the actor.
+    assert [g["lr"] for g in trainer.critic_r_opt.param_groups] == [3e-4]
+    calls: list[int] = []
+    inner = trainer.critics_minibatch
+
+    def count(batch, idx):
+        calls.append(len(idx))
+        return inner(batch, idx)
+
+    trainer.policy_step.critics = count
+    rows = [trainer.train_epoch() for _ in range(2)]
+    # 3 passes x 256 / 64 minibatches per update, one critic step each; no separate passes.
+    assert calls == [64] * (2 * 3 * 4)
+    assert rows[-1]["Loss/Loss_reward_critic"] > 0
+    trainer.policy_step.start_update(3)
+    assert trainer.policy_step.opt.param_groups[0]["lr"] == pytest.approx(3e-4 * (1 - 3 / 4))
+
+
+def test_lagrangian_advantage_centres_the_cost_advantage_only() -> None:
+    cfg = build_config(overrides={"algo": "trpo_lag", "lagrange_init": 1.0})
+    rule = Lagrangian(cfg, None)
+    gen = torch.Generator().manual_seed(0)
+    adv_r, raw_c = torch.randn(100, generator=gen), 5.0 * torch.randn(100, generator=gen) + 3
+    standardised = (raw_c - raw_c.mean()) / raw_c.std()
+    batch = Batch(torch.zeros(100, 1), torch.zeros(100, 1), torch.zeros(100), adv_r,
+                  standardised, adv_r, raw_c, float(raw_c.mean()), raw_c - raw_c.mean())
+    torch.testing.assert_close(rule.advantage(batch), (adv_r - (raw_c - raw_c.mean())) / 2)
+
+
+def test_critic_l2_covers_every_parameter_as_omnisafe_and_cmorl() -> None:
+    cfg = build_config("SafetyHopperVelocity-v1", overrides={"critic_l2": 1.0})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, 1))
+    critic, opt = trainer.critic_r, trainer.critic_r_opt
+    obs = torch.randn(8, trainer.env.obs_dim)
+    with torch.no_grad():
+        critic.net[-1].bias.fill_(0.5)
+        target = critic(obs)  # MSE 0: only the l2 term pulls
+    trainer.critic_step(critic, opt, obs, target, torch.arange(8))
+    assert float(critic.net[-1].bias.detach()) < 0.5  # the bias decays too

@@ -44,6 +44,7 @@ class Batch(NamedTuple):
     ret_r: torch.Tensor
     ret_c: torch.Tensor
     adv_c_raw_mean: float  # mean of the unstandardised cost advantage (CPO-style uses)
+    adv_c_centred: torch.Tensor | None = None  # A_c - mean(A_c), unscaled (OmniSafe's A_c)
 
 
 class RolloutBuffer:
@@ -116,6 +117,7 @@ class RolloutBuffer:
             ret_r=tensor(ret_r),
             ret_c=tensor(ret_c),
             adv_c_raw_mean=float(adv_c.mean()),
+            adv_c_centred=tensor(adv_c - adv_c.mean()),
         )
 
 

@@ -123,8 +123,12 @@ class Lagrangian(CostRule):
         step.ascend(batch, self.advantage(batch), dirs)
 
     def advantage(self, batch: Batch) -> torch.Tensor:
+        """(A_r - lam A_c) / (1 + lam) with A_r standardised and A_c only centred, as
+        OmniSafe's buffer gives them to its Lagrangian algorithms (standardized_cost_adv
+        subtracts the mean only); its lambda lr 0.035 is tuned on that scale."""
         lam = float(self.lagrange.detach().clamp(min=0.0))
-        return (batch.adv_r - lam * batch.adv_c) / (1.0 + lam)
+        adv_c = batch.adv_c if batch.adv_c_centred is None else batch.adv_c_centred
+        return (batch.adv_r - lam * adv_c) / (1.0 + lam)
 
     @property
     def multiplier(self) -> float:

@@ -56,6 +56,8 @@ class PolicyStep:
 
     follows_directions: ClassVar[bool] = True
     """Whether ``follow`` (a step along a given direction) is supported."""
+    trains_critics: ClassVar[bool] = False
+    """Whether the step trains the critics itself (through ``critics``), inside its passes."""
 
     def __init__(self, cfg: TrainConfig, policy: GaussianPolicy, shuffle: torch.Generator):
         self.cfg = cfg
@@ -64,6 +66,12 @@ class PolicyStep:
         self._last: Metrics = {}
         self.non_finite = False
         """Whether the last step was refused for a non-finite loss or step (policy kept)."""
+        self.critics: Callable[[Batch, torch.Tensor], tuple[float, float]] | None = None
+        """Both critics one step on a minibatch (set by the trainer)."""
+        self.critic_losses = (math.nan, math.nan)
+
+    def start_update(self, epoch: int) -> None:
+        """Called before update ``epoch`` collects its samples (schedules)."""
 
     def directions(self, batch: Batch) -> Directions:
         """g_r (improves reward) and g_c (ascent on -J_c) and the conflict signal."""
@@ -149,10 +157,18 @@ class PPOStep(PolicyStep):
     """PPO-clip passes over minibatches with an early stop at ppo_target_kl."""
 
     follows_directions: ClassVar[bool] = False
+    trains_critics: ClassVar[bool] = True
 
     def __init__(self, cfg: TrainConfig, policy: GaussianPolicy, shuffle: torch.Generator):
         super().__init__(cfg, policy, shuffle)
         self.opt = torch.optim.Adam(policy.parameters(), lr=cfg.ppo_lr)
+
+    def start_update(self, epoch: int) -> None:
+        # OmniSafe's linear_lr_decay: LinearLR(start 1, end 0, total_iters=epochs), stepped
+        # after every update, so update t uses ppo_lr * (1 - t / epochs).
+        factor = max(0.0, 1.0 - epoch / self.cfg.epochs) if self.cfg.ppo_lr_decay else 1.0
+        for group in self.opt.param_groups:
+            group["lr"] = self.cfg.ppo_lr * factor
 
     def ascend(self, batch: Batch, adv: torch.Tensor, dirs: Directions) -> None:
         cfg = self.cfg
@@ -169,6 +185,8 @@ class PPOStep(PolicyStep):
             perm = torch.randperm(n, generator=self.shuffle)
             for start in range(0, n, cfg.ppo_batch_size):
                 idx = perm[start:start + cfg.ppo_batch_size]
+                if self.critics is not None:  # OmniSafe's order: V_r, V_c, then the actor
+                    self.critic_losses = self.critics(batch, idx)
                 ratio = torch.exp(self.policy.log_prob(batch.obs[idx], batch.act[idx])
                                   - batch.logp[idx])
                 surr = torch.min(ratio * adv[idx],

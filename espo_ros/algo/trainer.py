@@ -71,11 +71,15 @@ class Trainer:
         self.policy, self.critic_r, self.critic_c, self.sample_gen = seeded_networks(
             cfg, env.obs_dim, env.act_dim)
         self.shuffle_gen = torch.Generator().manual_seed(cfg.seed + 1)
-        self.critic_r_opt = torch.optim.Adam(self.critic_r.parameters(), lr=cfg.critic_lr)
-        self.critic_c_opt = torch.optim.Adam(self.critic_c.parameters(), lr=cfg.critic_lr)
+        # PPO-Lagrangian's critics as OmniSafe's PPOLag (their own lr, inside PPO's passes).
+        critic_lr = (cfg.ppo_critic_lr if POLICY_STEPS.get(cfg.algorithm.policy_step)
+                     .trains_critics else cfg.critic_lr)
+        self.critic_r_opt = torch.optim.Adam(self.critic_r.parameters(), lr=critic_lr)
+        self.critic_c_opt = torch.optim.Adam(self.critic_c.parameters(), lr=critic_lr)
         self.normalizer = RunningNormalizer(env.obs_dim, cfg.obs_clip, cfg.obs_normalize)
         self.policy_step, self.cost_rule, self.sampler = build_parts(
             cfg, self.policy, self.shuffle_gen, env.num_envs)
+        self.policy_step.critics = self.critics_minibatch
         self.episodes = EpisodeTracker(env.num_envs)
         self.buffer = RolloutBuffer(env.num_envs)
         self.epoch = 0
@@ -154,24 +158,36 @@ class Trainer:
 
     # ---------------------------------------------------------------- critics
     def update_critics(self, batch: Batch) -> tuple[float, float]:
-        losses = []
-        for critic, opt, target in ((self.critic_r, self.critic_r_opt, batch.ret_r),
-                                    (self.critic_c, self.critic_c_opt, batch.ret_c)):
-            n, last = batch.obs.shape[0], 0.0
+        """Separate critic passes (TRPO family); PPO trains them inside its own passes."""
+        if self.policy_step.trains_critics:
+            return self.policy_step.critic_losses
+        n, last = batch.obs.shape[0], (0.0, 0.0)
+        for critic, opt, target, k in ((self.critic_r, self.critic_r_opt, batch.ret_r, 0),
+                                       (self.critic_c, self.critic_c_opt, batch.ret_c, 1)):
             for _ in range(self.cfg.critic_iters):
                 perm = torch.randperm(n, generator=self.shuffle_gen)
                 for start in range(0, n, self.cfg.critic_batch_size):
-                    idx = perm[start:start + self.cfg.critic_batch_size]
-                    loss = ((critic(batch.obs[idx]) - target[idx]) ** 2).mean()
-                    l2 = sum((p ** 2).sum() for name, p in critic.named_parameters()
-                             if "weight" in name)
-                    opt.zero_grad()
-                    (loss + self.cfg.critic_l2 * l2).backward()
-                    torch.nn.utils.clip_grad_norm_(critic.parameters(), self.cfg.max_grad_norm)
-                    opt.step()
-                    last = loss.item()
-            losses.append(last)
-        return losses[0], losses[1]
+                    loss = self.critic_step(critic, opt, batch.obs, target,
+                                            perm[start:start + self.cfg.critic_batch_size])
+                    last = (loss, last[1]) if k == 0 else (last[0], loss)
+        return last
+
+    def critic_step(self, critic: torch.nn.Module, opt: torch.optim.Optimizer,
+                    obs: torch.Tensor, target: torch.Tensor, idx: torch.Tensor) -> float:
+        """One Adam step on MSE + critic_l2 * |params|^2 (every parameter, biases too, as
+        OmniSafe's use_critic_norm and CMORL's weight decay), gradient norm clipped."""
+        loss = ((critic(obs[idx]) - target[idx]) ** 2).mean()
+        l2 = sum((p ** 2).sum() for p in critic.parameters())
+        opt.zero_grad()
+        (loss + self.cfg.critic_l2 * l2).backward()
+        torch.nn.utils.clip_grad_norm_(critic.parameters(), self.cfg.max_grad_norm)
+        opt.step()
+        return loss.item()
+
+    def critics_minibatch(self, batch: Batch, idx: torch.Tensor) -> tuple[float, float]:
+        """Both critics one step on the minibatch ``idx`` (PPO: inside its passes)."""
+        return (self.critic_step(self.critic_r, self.critic_r_opt, batch.obs, batch.ret_r, idx),
+                self.critic_step(self.critic_c, self.critic_c_opt, batch.obs, batch.ret_c, idx))
 
     # ------------------------------------------------------------------ epoch
     def train_epoch(self) -> Metrics:
@@ -181,6 +197,7 @@ class Trainer:
         self.buffer.clear()
         self.episodes.new_epoch()
         self._clipped = self._non_finite_obs = 0
+        self.policy_step.start_update(epoch)
         self.collect(self.sampler.first_count(epoch) // n)
         t_rollout = time.perf_counter() - t0
 
