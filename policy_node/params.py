@@ -43,6 +43,9 @@ PARAMETERS: dict[str, tuple] = {
     "joint_layout": (Parameter.Type.STRING_ARRAY, "joint_state: JOINT/FIELD entries in "
                      "observation order (overrides joint_names/joint_fields)", None),
     "observation_topic": ("observation", "observations in", None),
+    "observation_reliability": ("reliable", "QoS reliability of the observation (and cost) "
+                                "subscription: reliable, best_effort (sensor-data drivers) "
+                                "or best_available", None),
     "action_topic": ("action", "actions out (std_msgs/Float64MultiArray)", None),
     "trajectory_topic": ("", "also publish each action as trajectory_msgs/JointTrajectory "
                          "here (empty: off)", None),
@@ -73,7 +76,11 @@ PARAMETERS: dict[str, tuple] = {
     "autostart": (False, "configure and activate at start (unmanaged)", None),
 }
 PARAMETER_NAMES = list(PARAMETERS)
-CHOICES = {"input_type": INPUT_TYPES, "trajectory_field": TRAJECTORY_FIELDS}
+RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
+               "best_effort": ReliabilityPolicy.BEST_EFFORT,
+               "best_available": ReliabilityPolicy.BEST_AVAILABLE}
+CHOICES = {"input_type": INPUT_TYPES, "trajectory_field": TRAJECTORY_FIELDS,
+           "observation_reliability": tuple(RELIABILITY)}
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,7 @@ class NodeSettings:
     input_type: str
     layout: list[tuple[str, str]]
     observation_topic: str
+    observation_reliability: str
     action_topic: str
     trajectory_topic: str
     trajectory_field: str
@@ -142,13 +150,14 @@ def read_settings(node) -> NodeSettings:
     layout = (parse_layout(v["joint_names"], v["joint_fields"], v["joint_layout"])
               if v["input_type"] == "joint_state" else [])
     return NodeSettings(runtime, v["input_type"], layout, v["observation_topic"],
-                        v["action_topic"], v["trajectory_topic"], v["trajectory_field"],
+                        v["observation_reliability"], v["action_topic"], v["trajectory_topic"],
+                        v["trajectory_field"],
                         float(v["trajectory_time_from_start"]), list(v["action_joint_names"]),
                         v["cost_topic"], v["episode_cost_topic"])
 
 
-def observation_qos(depth: int = 1) -> QoSProfile:
-    """The newest observation only, from a reliable or a best-effort (sensor data) driver:
-    BEST_AVAILABLE matches both, where a reliable reader would silently miss the latter."""
+def observation_qos(reliability: str, depth: int = 1) -> QoSProfile:
+    """The newest observation only (depth 1); a reliable reader never matches a best-effort
+    (sensor data) publisher, and the mismatch is silent: hence the parameter."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.BEST_AVAILABLE)
+                      reliability=RELIABILITY[reliability])

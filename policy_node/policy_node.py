@@ -96,7 +96,7 @@ class PolicyNode(LifecycleNode):
         return super().on_configure(state)
 
     def _create_entities(self, s: NodeSettings) -> None:
-        qos = observation_qos()
+        qos = observation_qos(s.observation_reliability)
         msg_type = JointState if s.input_type == "joint_state" else Float64MultiArray
         self.action_pub = self.create_lifecycle_publisher(Float64MultiArray, s.action_topic, 10)
         self.cost_pub = self.create_lifecycle_publisher(Float64, s.episode_cost_topic, 10)
@@ -108,8 +108,9 @@ class PolicyNode(LifecycleNode):
                                               self.on_observation, qos)]
         if s.runtime.cost_source == "topic":
             # Every cost counts: a deep history, not the newest-only of observations.
+            deep = observation_qos(s.observation_reliability, depth=100)
             self.subs.append(self.create_subscription(Float64, s.cost_topic, self.on_cost,
-                                                      observation_qos(depth=100)))
+                                                      deep))
         timeout = s.runtime.observation_timeout
         self.watchdog_timer = (self.create_timer(max(timeout / 4, 0.005), self.on_watchdog)
                                if timeout > 0 else None)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import node_executable
 
 from espo_ros.deploy.joints import JointLayout, parse_layout, sim_joints, sim_layout
@@ -276,18 +277,35 @@ def test_autostart_with_a_bad_file_exits_2_in_one_line(tmp_path) -> None:
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_policy_node_drives_a_sim_like_espo_eval(procs, record) -> None:
+def test_policy_node_drives_a_sim_like_espo_eval(procs, ros_node, record, tmp_path) -> None:
     """sim_node plays the robot (sim_bridge: JointState out, actions in); the episode
     returns equal espo eval's of the same record and seed (same episodes, same float64
-    observations, same arithmetic: equal to rounding)."""
+    observations, same arithmetic: equal to rounding). The recorder records every action
+    and observation (extra_topics)."""
+    from espo_ros.record.reader import inspect
     from espo_ros.run.evaluate import evaluate
+
+    out = tmp_path / "deploy.mcap"
+    recorder = procs([node_executable("recorder_node"), "--ros-args", "-r", "__ns:=/t_e2e",
+                      "-p", f"output:={out}", "-p", "extra_topics:=[/t_e2e/action="
+                      "std_msgs/msg/Float64MultiArray,/t_e2e/observation=sensor_msgs/msg/"
+                      "JointState]"])
 
     layout = "[" + ",".join(sim_layout(*sim_joints(TASK))) + "]"
     procs([node_executable("sim_node"), "--ros-args", "-r", "__ns:=/t_e2e", "-p",
            f"task:={TASK}", "-p", "num_envs:=1"])
-    policy = procs(policy_cmd("/t_e2e", f"policy_file:={record}", "autostart:=true",
-                              "input_type:=joint_state", f"joint_layout:={layout}",
-                              "observation_timeout:=0.0", "cost_source:=observation"))
+    # The example params file (the Hopper's joint layout), plus the policy and autostart.
+    example = Path(__file__).resolve().parent.parent / "config" / "policy_node.example.yaml"
+    assert "[" + ",".join(yaml.safe_load(example.read_text())["/**/policy_node"][
+        "ros__parameters"]["joint_layout"]) + "]" == layout
+    policy = procs([node_executable("policy_node"), "--ros-args", "-r", "__ns:=/t_e2e",
+                    "--params-file", str(example), "-p", f"policy_file:={record}",
+                    "-p", "autostart:=true", "-p", "observation_timeout:=0.0"])
+    recorder.wait_for("recording", 60)
+    deadline = time.monotonic() + 30
+    while ros_node.count_subscribers("/t_e2e/action") < 1:  # the recorder's
+        assert time.monotonic() < deadline, recorder.output
+        time.sleep(0.05)
     bridge = procs([sys.executable, "-m", "policy_node.sim_bridge", "--sim", "/t_e2e",
                     "--episodes", "3", "--seed", "10000", "--timeout", "60", "--ros-args",
                     "-r", "__ns:=/t_e2e"])
@@ -298,3 +316,9 @@ def test_policy_node_drives_a_sim_like_espo_eval(procs, record) -> None:
     assert np.allclose(got, expected.returns, rtol=0, atol=0.01), (got, expected.returns)
     policy.stop()
     policy.wait_for("0 of them fallbacks", 10)
+    recorder.stop()
+    assert recorder.popen.returncode == 0, recorder.output
+    steps = sum(int(line.split()[-1]) for line in bridge.lines if line.startswith("episode"))
+    topics = inspect(out).topics
+    assert topics["/t_e2e/action"].message_count == steps, topics
+    assert topics["/t_e2e/observation"].message_count == steps, topics
