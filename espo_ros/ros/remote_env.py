@@ -70,6 +70,8 @@ class _SimLink:
         self.namespace = ns or "/"
         self.cond = cond
         self.spec: dict | None = None
+        self.spec_fixed = False  # set once connected: later EnvSpecs (a replay) change nothing
+        self.spec_topic = in_namespace(ns, SIM_SPEC)
         self.answer: StepBatch | None = None  # the valid answer to the command of next_step
         self.next_step = 0
         self.command: CommandBatch | None = None  # the command of next_step, for re-sending
@@ -77,13 +79,14 @@ class _SimLink:
         self.sent_count = 0
         self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
                                                  STEP_QOS)
-        node.create_subscription(EnvSpec, in_namespace(ns, SIM_SPEC), self._on_spec,
-                                 LATCHED_QOS)
+        node.create_subscription(EnvSpec, self.spec_topic, self._on_spec, LATCHED_QOS)
         self.step_sub = taker.subscribe(StepBatch, in_namespace(ns, SIM_TRANSITIONS), STEP_QOS)
         self.reset_client = node.create_client(Reset, in_namespace(ns, SIM_RESET))
 
     def _on_spec(self, msg: EnvSpec) -> None:
         with self.cond:
+            if self.spec_fixed:
+                return  # a sim's reset re-publishes it unchanged; anything else is foreign
             self.spec = spec_to_dict(msg)
             self.cond.notify_all()
 
@@ -150,6 +153,16 @@ class RemoteVectorEnv:
         except SimTimeoutError as err:
             raise SimTimeoutError(f"{err}: {', '.join(missing())} (is sim_node running in "
                                   "that namespace, in this ROS_DOMAIN_ID?)") from None
+        # Discovery of a second sim in a namespace may lag the first EnvSpec a little.
+        settle = time.monotonic() + 0.5
+        while True:
+            for link in self.links:
+                self._check_alone(link)
+            if time.monotonic() > settle:
+                break
+            time.sleep(0.1)
+        for link in self.links:
+            link.spec_fixed = True
         self.links.sort(key=lambda link: link.spec["env_index_offset"])
         first = self.links[0].spec
         offset = 0
@@ -182,6 +195,22 @@ class RemoteVectorEnv:
         self._wait(lambda: all(link.command_pub.get_subscription_count() > 0
                                for link in self.links),
                    timeout, "sim node(s) not subscribed to their command topic")
+
+    def _check_alone(self, link: _SimLink) -> None:
+        """One namespace, one sim: a second publisher of sim/spec (a sim of another run in
+        this domain and namespace, a replay) shares its command topic and reset service, so
+        which sim a reset leases is a race; refuse it, naming them."""
+        pubs = self.node.get_publishers_info_by_topic(link.spec_topic)
+        if len(pubs) > 1:
+            names = ", ".join(sorted(
+                f"{p.node_namespace.rstrip('/')}/{p.node_name}"
+                if p.node_name != "_NODE_NAME_UNKNOWN_" else "a node not yet named"
+                for p in pubs))
+            raise SimMismatchError(
+                f"{len(pubs)} sim nodes in {link.namespace} ({names} publish "
+                f"{link.spec_topic}): another run shares this ROS domain and namespace; give "
+                "each run its own namespace or ROS domain (espo train picks a free domain "
+                "unless ROS_DOMAIN_ID is set)")
 
     def _reset_request(self, seed: int) -> Reset.Request:
         request = Reset.Request(seed=int(seed), session_id=self.session_id,
@@ -232,6 +261,7 @@ class RemoteVectorEnv:
                 if (result.success or not result.message.startswith(LEASED)
                         or time.monotonic() + 0.5 > deadline):
                     break
+                self._check_alone(link)  # leased to a run that shares this namespace?
                 time.sleep(0.5)
                 calls[id(link)] = link.reset_client.call_async(self._reset_request(seed))
             result = self._checked_reset(link, result)
@@ -321,9 +351,11 @@ class RemoteVectorEnv:
     def _silence_message(self, pending: list[_SimLink]) -> str:
         parts = []
         for link in pending:
+            # A killed process stays listed until its DDS participant lease ends (~20 s).
             state = ("its node has left the ROS graph" if self._gone(link) else
-                     "its node is still on the ROS graph: overloaded, or refusing this "
-                     "learner's messages (see /diagnostics)")
+                     "its node is still listed on the ROS graph, which keeps a killed "
+                     "process for its DDS lease of about 20 s: it died, hung, is overloaded, "
+                     "or refuses this learner's messages (see /diagnostics)")
             parts.append(f"{link.namespace} gave no valid answer for step {link.next_step} "
                          f"to {link.sent_count} sends ({state})")
         rejected = sum(self.rejected.values())
