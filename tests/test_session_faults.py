@@ -1,0 +1,279 @@
+"""The session protocol under faults, as real processes over real DDS (issue 9, items 2-4).
+
+A flood of bad commands that overflows the sim's queue, answers lost to a flood of forged
+ones, two runs in one domain (one namespace: the newcomer refuses; two namespaces: both as
+alone), `espo train` twice at once, a replay of another run into a live one, and a sim that
+dies mid-run. Every run that finishes must have the in-process metrics, bit for bit.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import node_executable
+from test_hostile_peers import SETTINGS, rows
+
+from espo_ros.protocol import write_key_file
+
+pytestmark = pytest.mark.ros
+
+RESENT = re.compile(r"commands sent again: (\d+)")
+ANSWERED_AGAIN = re.compile(r"commands answered again: (\d+)")
+SIM_REJECTED = re.compile(r"rejected messages: (\d+)")
+
+
+def sim(procs, ns: str, key: Path | None = None, *extra: str):
+    return procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
+                  "-p", "num_envs:=4", *(["-p", f"key_file:={key}"] if key else []), *extra])
+
+
+def learner(procs, ns: str, run_dir: Path, key: Path | None = None, *extra: str):
+    return procs([node_executable("learner_node"), "--ros-args", "-r", f"__ns:={ns}",
+                  "-p", f"run_dir:={run_dir}", *(["-p", f"key_file:={key}"] if key else []),
+                  *SETTINGS, *extra])
+
+
+def inprocess_reference(out: Path, *extra: str) -> list[dict[str, str]]:
+    """The in-process metrics of SETTINGS with 4 envs (test_hostile_peers' reference)."""
+    done = subprocess.run(
+        [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--no-record",
+         "--epochs", "2", "--steps-per-epoch", "800", "--num-envs", "4",
+         "--set", "critic_iters=2", "--out", str(out), *extra],
+        capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return rows(out / "progress.csv")
+
+
+def count(pattern: re.Pattern, text: str) -> int:
+    match = pattern.search(text)
+    assert match, text[-3000:]
+    return int(match.group(1))
+
+
+class Flood:
+    """Bursts of forged messages into one topic of a run in ``ns``, sniffing its session.
+
+    The forgeries carry the run's session, sim id and the step in flight (DDS carries them in
+    the clear) and a random MAC: the costliest kind to reject, so the receiver falls behind
+    and its depth-1000 reader queue drops messages, the run's own among them.
+    """
+
+    def __init__(self, node, ns: str, topic: str, burst: int = 10_000, bursts: int = 2,
+                 pause: float = 1.0):
+        from espo_msgs.msg import CommandBatch, StepBatch
+
+        from espo_ros.ros.qos import STEP_QOS
+
+        self.kind = CommandBatch if topic == "learner/command" else StepBatch
+        self.burst, self.max_bursts, self.pause = burst, bursts, pause
+        self.session, self.step, self.sim_id = 0, 0, ""
+        self.sent = 0
+        self.bursts = 0
+        self.stop = threading.Event()
+        # Sniff the other side's messages: the sim's answers when forging commands, the
+        # learner's commands when forging answers (never our own forgeries).
+        node.create_subscription(StepBatch, f"{ns}/sim/transitions", self._on_answer, STEP_QOS)
+        if self.kind is StepBatch:
+            node.create_subscription(CommandBatch, f"{ns}/learner/command", self._on_command,
+                                     STEP_QOS)
+        self.pub = node.create_publisher(self.kind, f"{ns}/{topic}", STEP_QOS)
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _on_answer(self, msg) -> None:
+        if not msg.mac:
+            return
+        self.sim_id = self.sim_id or msg.sim_id  # the sim's (we forge only once it is known)
+        if self.kind.__name__ == "CommandBatch":  # the step in flight: the one after this
+            self.session, self.step = msg.session_id, max(self.step, msg.step_index + 1)
+
+    def _on_command(self, msg) -> None:
+        self.session, self.step = msg.session_id, max(self.step, msg.step_index)
+
+    def _forgery(self, index: int):
+        mac = list(secrets.token_bytes(32))
+        if self.kind.__name__ == "CommandBatch":
+            return self.kind(session_id=self.session, step_index=index, num_envs=4, act_dim=3,
+                             actions=[1e3] * 12, mac=mac)
+        return self.kind(session_id=self.session, sim_id=self.sim_id, step_index=index,
+                         num_envs=4, obs_dim=11, observations=[0.0] * 44,
+                         rewards=[1000.0] * 4, costs=[0.0] * 4, terminated=[False] * 4,
+                         truncated=[False] * 4, mac=mac)
+
+    def _run(self) -> None:
+        while not self.stop.is_set() and self.bursts < self.max_bursts:
+            if not self.session or (self.kind.__name__ == "StepBatch" and not self.sim_id):
+                time.sleep(0.01)
+                continue
+            forged = [self._forgery(self.step + k) for k in range(3)]
+            for i in range(self.burst):
+                self.pub.publish(forged[i % 3])
+            self.sent += self.burst
+            self.bursts += 1
+            self.stop.wait(self.pause)
+
+    def __enter__(self) -> Flood:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> list[dict[str, str]]:
+    """The in-process metrics of SETTINGS, seed 0 (what every run here must equal)."""
+    return inprocess_reference(tmp_path_factory.mktemp("reference"))
+
+
+@pytest.mark.slow
+def test_command_flood_delays_but_never_changes_the_run(procs, ros_node, reference,
+                                                        tmp_path) -> None:
+    key = write_key_file(tmp_path / "run.key")
+    ns = "/t_cflood"
+    with Flood(ros_node, ns, "learner/command") as flood:
+        the_sim = sim(procs, ns, key)
+        run = learner(procs, ns, tmp_path / "run", key)
+        assert run.wait(timeout=300) == 0, run.output
+    assert flood.bursts >= 2, flood.bursts  # 10,000 forged commands a burst, during the run
+    assert rows(tmp_path / "run" / "progress.csv") == reference
+    # The sim's queue overflowed: the learner's own command was lost and sent again.
+    assert count(RESENT, run.output) >= 1
+    the_sim.stop()
+    assert count(SIM_REJECTED, the_sim.output) > 10_000
+
+
+@pytest.mark.slow
+def test_lost_answers_are_recovered_from_the_sims_cache(procs, ros_node, reference,
+                                                        tmp_path) -> None:
+    key = write_key_file(tmp_path / "run.key")
+    ns = "/t_aflood"
+    with Flood(ros_node, ns, "sim/transitions", burst=5000) as flood:
+        the_sim = sim(procs, ns, key)
+        run = learner(procs, ns, tmp_path / "run", key)
+        assert run.wait(timeout=300) == 0, run.output
+    assert flood.bursts >= 2, flood.bursts
+    assert rows(tmp_path / "run" / "progress.csv") == reference
+    assert count(RESENT, run.output) >= 1 and "mac:" in run.output
+    the_sim.stop()
+    # The sim had answered: the answer was lost on the way and re-sent from its cache.
+    assert count(ANSWERED_AGAIN, the_sim.output) >= 1
+
+
+def test_second_run_in_the_same_namespace_refuses_and_the_first_is_undisturbed(
+        procs, reference, tmp_path) -> None:
+    # One namespace, two runs: both sims answer the reset service and share the command
+    # topic, so which one a reset would lease is a race. The newcomer refuses, naming both.
+    ns = "/t_samens"
+    sim(procs, ns)
+    first = learner(procs, ns, tmp_path / "first")
+    first.wait_for("training espo", timeout=120)
+    first.popen.send_signal(signal.SIGSTOP)  # mid-run, however fast this machine is
+    try:
+        second_sim = sim(procs, ns, None, "-p", "seed:=1")
+        second_sim.wait_for("ready", timeout=60)
+        second = learner(procs, ns, tmp_path / "second", None, "-p", "seed:=1")
+        assert second.wait(timeout=120) == 2, second.output
+    finally:
+        first.popen.send_signal(signal.SIGCONT)
+    assert f"2 sim nodes in {ns} (" in second.output  # the names, as far as discovered
+    assert f"publish {ns}/sim/spec): another run shares this ROS domain" in second.output
+    assert "Traceback" not in second.output and not (tmp_path / "second").exists()
+    assert first.wait(timeout=300) == 0, first.output
+    assert rows(tmp_path / "first" / "progress.csv") == reference
+    second_sim.stop()
+    assert count(SIM_REJECTED, second_sim.output) > 0  # the first run's commands, refused
+
+
+@pytest.mark.slow
+def test_two_runs_in_one_domain_in_two_namespaces_are_as_alone(procs, reference,
+                                                               tmp_path) -> None:
+    seed1 = inprocess_reference(tmp_path / "reference1", "--seed", "1")
+    keys = [write_key_file(tmp_path / f"run{k}.key") for k in (0, 1)]
+    runs = []
+    for k in (0, 1):  # /clock and /diagnostics are shared; the sims publish both
+        sim(procs, f"/t_two{k}", keys[k], "-p", f"seed:={k}")
+        runs.append(learner(procs, f"/t_two{k}", tmp_path / f"run{k}", keys[k],
+                            "-p", f"seed:={k}"))
+    for run in runs:
+        assert run.wait(timeout=300) == 0, run.output
+    assert rows(tmp_path / "run0" / "progress.csv") == reference
+    assert rows(tmp_path / "run1" / "progress.csv") == seed1
+
+
+@pytest.mark.slow
+def test_espo_train_twice_at_once_picks_two_domains(procs, monkeypatch, reference,
+                                                    tmp_path) -> None:
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    runs = [procs([sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs",
+                   "2", "--steps-per-epoch", "800", "--num-envs", "4", "--set",
+                   "critic_iters=2", "--out", str(tmp_path / f"run{k}")]) for k in (0, 1)]
+    for run in runs:
+        assert run.wait(timeout=300) == 0, run.output
+    domains = [re.search(r"ROS_DOMAIN_ID=(\d+)", run.output).group(1) for run in runs]
+    assert domains[0] != domains[1], domains
+    for k in (0, 1):
+        assert rows(tmp_path / f"run{k}" / "progress.csv") == reference
+
+
+@pytest.mark.slow
+def test_replay_of_another_run_into_a_live_run_changes_nothing(procs, reference,
+                                                               tmp_path) -> None:
+    # Another run's record (2 envs, seed 3) in the live run's namespace, looped in real time
+    # (as ros2 bag play): its EnvSpec, commands and answers all reach the live sim and
+    # learner. (At --rate 0 it is a flood faster than the learner drains its queue: the
+    # run's own answers are crowded out; see the soak's notes in docs/benchmarks.md.)
+    other = tmp_path / "other"
+    done = subprocess.run(
+        [sys.executable, "-m", "espo_ros.cli", "train", "--inprocess", "--epochs", "1",
+         "--steps-per-epoch", "200", "--num-envs", "2", "--seed", "3", "--set",
+         "critic_iters=1", "--out", str(other)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    record = tmp_path / "other.mcap"  # beside its run folder
+    key = write_key_file(tmp_path / "run.key")
+    ns = "/espo"  # the record's namespace
+    the_sim = sim(procs, ns, key)
+    run = learner(procs, ns, tmp_path / "run", key)
+    run.wait_for("training espo", timeout=120)
+    run.popen.send_signal(signal.SIGSTOP)  # mid-run until the replay is under way
+    try:
+        replay = procs([sys.executable, "-m", "espo_ros.cli", "replay", str(record),
+                        "--rate", "1", "--loop"])
+        the_sim.wait_for("rejected command", timeout=60)  # replayed commands arrive
+    finally:
+        run.popen.send_signal(signal.SIGCONT)
+    assert run.wait(timeout=300) == 0, run.output
+    replay.stop()
+    assert "published" in replay.output, replay.output
+    assert rows(tmp_path / "run" / "progress.csv") == reference
+    assert "session:" in run.output  # the replayed answers were seen and refused
+    the_sim.stop()
+    assert count(SIM_REJECTED, the_sim.output) > 0
+
+
+def test_sim_that_dies_mid_run_ends_it_within_the_step_timeout(procs, tmp_path) -> None:
+    key = write_key_file(tmp_path / "run.key")
+    ns = "/t_dies"
+    the_sim = sim(procs, ns, key)
+    run = learner(procs, ns, tmp_path / "run", key, "-p", "step_timeout:=3.0",
+                  "-p", "epochs:=50")
+    run.wait_for("epoch    1/50", timeout=120)
+    the_sim.popen.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    assert run.wait(timeout=60) == 3, run.output
+    assert time.monotonic() - killed < 3.0 + 10.0  # the step timeout, then shutdown
+    # Re-sent every resend_after (0.5 s) up to the timeout, then a verdict that names death;
+    # DDS keeps a SIGKILLed node listed for its lease, so within 3 s it may still be listed.
+    match = re.search(r"/t_dies gave no valid answer for step \d+ to (\d+) sends "
+                      r"\(its node (has left the ROS graph|is still listed .*: it died)",
+                      run.output)
+    assert match and int(match.group(1)) >= 3, run.output
+    assert "Traceback" not in run.output
