@@ -81,9 +81,11 @@ class PolicyNode(LifecycleNode):
                                  f"names, the policy has {runtime.policy.act_dim} actions")
         except (ValueError, OSError) as err:  # CheckpointError, RecordError are ValueErrors
             self.failure = " ".join(str(err).split())
-            self.get_logger().error(f"configure failed: {self.failure}")
+            if not self.get_parameter("autostart").value:  # else main prints the one line
+                self.get_logger().error(f"configure failed: {self.failure}")
             # ChangeState answers only success=false: the reason goes on /diagnostics too.
-            self.diagnose("configure", ERROR, f"configure failed: {self.failure}", {})
+            self.diagnose("configure", ERROR, f"configure failed: {self.failure}", {},
+                          log=False)
             return TransitionCallbackReturn.FAILURE
         self.settings, self.runtime, self.layout = settings, runtime, layout
         self._create_entities(settings)
@@ -221,7 +223,8 @@ class PolicyNode(LifecycleNode):
                 values["command"] = by
             self.diagnose("safety", status.level, status.message, values)
 
-    def diagnose(self, what: str, level: int, message: str, values: dict[str, str]) -> None:
+    def diagnose(self, what: str, level: int, message: str, values: dict[str, str],
+                 log: bool = True) -> None:
         """A DiagnosticStatus on /diagnostics: at once when the level changes, else at most
         5 a second (a flood of bad observations must not flood the graph)."""
         changed = self.last_levels.get(what, OK) != level
@@ -229,9 +232,9 @@ class PolicyNode(LifecycleNode):
         if not changed and not self.diag_limit.allow(time.monotonic()):
             return
         # rclpy fixes a call site's severity at its first call: one site per level.
-        if changed and level == ERROR:
+        if changed and log and level == ERROR:
             self.get_logger().error(f"{what}: ERROR: {message}")
-        elif changed and level == WARN:
+        elif changed and log and level == WARN:
             self.get_logger().warn(f"{what}: WARN: {message}")
         status = DiagnosticStatus(level=bytes([level]), name=f"{self.fqn}: {what}",
                                   message=message, hardware_id=self.fqn)
