@@ -25,6 +25,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
@@ -38,6 +39,7 @@ from espo_ros.contract import (
     RUN_INFO_TYPE,
     RUN_METADATA,
     STEP_BATCH_TYPE,
+    QosProfile,
     Topic,
     run_topics,
 )
@@ -50,8 +52,24 @@ from espo_ros.record.metadata import (
 )
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
-from espo_ros.ros.node_help import parameter_error, print_help_if_asked
+from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import message_class, offered_profile, rclpy_qos
+
+
+def read_metadata_file(path: str) -> dict[str, str]:
+    """The run metadata JSON object the launcher wrote; a one-line ValueError otherwise."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as err:
+        raise ValueError(f"parameter metadata_file:={path}: cannot read it "
+                         f"({err.strerror})") from None
+    except ValueError as err:
+        raise ValueError(f"parameter metadata_file:={path} is not JSON ({err}); expected a "
+                         "JSON object of run metadata") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"parameter metadata_file:={path} holds a JSON "
+                         f"{type(data).__name__}; expected a JSON object of run metadata")
+    return {k: str(v) for k, v in data.items()}
 
 
 class RecorderNode(Node):
@@ -64,8 +82,8 @@ class RecorderNode(Node):
             description="namespaces of the run's sim nodes (default: the recorder's)", **ro))
         self.declare_parameter("metadata_file", "", ParameterDescriptor(
             description="JSON file of the run metadata record (espo_run)", **ro))
-        self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
-            description="seconds between flushes of the open chunk to disk", **ro))
+        flush_period = declare_seconds(self, "flush_period", 1.0, "seconds between flushes of "
+                                       "the open chunk to disk", 0.01, 3600.0)
         self.declare_parameter("compression", "zstd", ParameterDescriptor(
             description="zstd, lz4 or none", **ro))
         self.declare_parameter("heartbeat_file", "", ParameterDescriptor(
@@ -74,13 +92,12 @@ class RecorderNode(Node):
             description="run key (0600 file): commands, answers and run info without its "
                         "MAC are counted as foreign (empty: trusted by session id)", **ro))
         output = Path(self.get_parameter("output").value)
-        output.parent.mkdir(parents=True, exist_ok=True)
         meta_file = self.get_parameter("metadata_file").value
         self.file_metadata: dict[str, str] | None = None
         if meta_file:
-            self.file_metadata = {k: str(v) for k, v in
-                                  json.loads(Path(meta_file).read_text()).items()}
+            self.file_metadata = read_metadata_file(meta_file)
         self.signer = Signer.from_key_file(self.get_parameter("key_file").value or None)
+        output.parent.mkdir(parents=True, exist_ok=True)  # only once the parameters are good
         self.writer = RunRecorder(output, compression=self.get_parameter("compression").value,
                                   metadata={RUN_METADATA: self.file_metadata}
                                   if self.file_metadata is not None else {})
@@ -90,6 +107,11 @@ class RecorderNode(Node):
         self.channels: dict[str, int] = {}
         self.topics = run_topics(list(self.get_parameter("sim_namespaces").value),
                                  learner_namespace=self.get_namespace())
+        self.declare_parameter("extra_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description="more topics to record, each NAME=pkg/msg/Type (a policy node's "
+                        "action, a robot's joint states)", **ro))
+        self.topics += extra_topics(self.get_parameter_or(
+            "extra_topics", Parameter("extra_topics", value=[])).value)
         for topic in self.topics:
             # A deep reader history: a recorder that falls behind for a moment must not drop.
             self.create_subscription(message_class(topic.type_name), topic.name,
@@ -98,7 +120,7 @@ class RecorderNode(Node):
         self.heartbeat = self.get_parameter("heartbeat_file").value
         if self.heartbeat:
             Path(self.heartbeat).touch()
-        self.create_timer(float(self.get_parameter("flush_period").value), self._on_timer)
+        self.create_timer(flush_period, self._on_timer)
         self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
 
     def _channel(self, topic: Topic) -> int:
@@ -178,6 +200,25 @@ class RecorderNode(Node):
         return report
 
 
+def extra_topics(entries: list[str]) -> list[Topic]:
+    """NAME=pkg/msg/Type entries as topics; BEST_AVAILABLE matches reliable and sensor-data
+    (best-effort) publishers alike."""
+    topics = []
+    for entry in entries:
+        name, _, type_name = entry.partition("=")
+        try:
+            if not name.startswith("/") or type_name.count("/") != 2:
+                raise ValueError
+            message_class(type_name)  # an unknown type fails now, not at the first message
+        except (ValueError, ImportError, AttributeError):
+            raise ValueError(f"parameter extra_topics entry {entry!r} is invalid; expected "
+                             "/NAME=pkg/msg/Type of an installed type, e.g. "
+                             "/action=std_msgs/msg/Float64MultiArray") from None
+        topics.append(Topic(name, type_name, QosProfile(reliability="reliable",
+                                                         depth=DEEP_HISTORY)))
+    return topics
+
+
 SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED}
 """The session-scoped types and their signed fields (what a MAC check deserialises)."""
 
@@ -192,7 +233,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "recorder_node", __doc__, [
             "output", "sim_namespaces", "metadata_file", "flush_period", "compression",
-            "heartbeat_file", "key_file"]):
+            "heartbeat_file", "key_file", "extra_topics"]):
         return EXIT_OK
     # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)
