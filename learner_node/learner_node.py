@@ -241,7 +241,8 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
     rejected = sum(env.rejected.values())
     if rejected or env.resent:
         log.warn(f"answers rejected: {rejected} ({env.rejection_summary() or 'none'}); "
-                 f"commands sent again: {env.resent}; repeated answers dropped: {env.repeats}")
+                 f"commands sent again: {env.resent}; answers to earlier steps dropped: "
+                 f"{env.earlier}")
     return 0
 
 

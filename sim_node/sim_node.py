@@ -24,6 +24,7 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
 from espo_ros.config_ranges import SEED_LIMIT
@@ -52,6 +53,7 @@ from espo_ros.protocol import (
     Signer,
 )
 from espo_ros.record.fields import f64
+from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_command, spec_msg, step_to_msg
 from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
@@ -98,7 +100,9 @@ class SimNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.clock_pub = (self.create_publisher(Clock, CLOCK, STEP_QOS)
                           if self.params.publish_clock else None)
-        self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command, STEP_QOS)
+        # Raw: the session is read by offset, so a foreign command is dropped undecoded.
+        self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command_bytes,
+                                 STEP_QOS, raw=True)
         self.create_service(Reset, SIM_RESET, self.on_reset)
         # Idle time and leases on the steady clock: with use_sim_time the ROS clock is the
         # sim's own /clock, which stands still exactly when no command comes.
@@ -176,8 +180,20 @@ class SimNode(Node):
         diag.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(diag)
 
+    def on_command_bytes(self, data: bytes) -> None:
+        # Cheapest checks first: a flood of foreign commands costs an offset read each.
+        try:
+            session, index = sequence_key(COMMAND_BATCH_TYPE, data)
+            if session != self.lease.session:
+                self.reject(self.lease.refusal(session), index)
+                return
+            msg = deserialize_message(data, CommandBatch)
+        except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
+            self.reject("malformed: not a CommandBatch's bytes", -1)
+            return
+        self.on_command(msg)
+
     def on_command(self, msg: CommandBatch) -> None:
-        # Cheapest checks first: a flood of foreign commands costs one comparison each.
         if msg.session_id != self.lease.session:
             self.reject(self.lease.refusal(msg.session_id), msg.step_index)
             return

@@ -116,7 +116,9 @@ def test_forged_commands_and_answers_change_nothing(procs, ros_node, tmp_path: P
     assert rogue.sent > 1000, rogue.sent  # the attack really ran through the run
     # Nothing forged was executed or trained on: the metrics are the undisturbed run's.
     assert rows(tmp_path / "run" / "progress.csv") == reference
-    assert "answers rejected:" in learner.output and "mac:" in learner.output
+    # Counted, by kind (which kinds depends on how the races fell: a forged answer for the
+    # step in flight fails its MAC, one for a later step its index, an earlier one is dropped).
+    assert "answers rejected:" in learner.output
     sim.stop()
     assert "rejected messages:" in sim.output
 

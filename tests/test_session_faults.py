@@ -148,45 +148,104 @@ def test_command_flood_delays_but_never_changes_the_run(procs, ros_node, referen
     # The sim's queue overflowed: the learner's own command was lost and sent again.
     assert count(RESENT, run.output) >= 1
     the_sim.stop()
-    assert count(SIM_REJECTED, the_sim.output) > 10_000
+    # The flood reached the sim (more than one queue's worth; DDS drops what overflows the
+    # 1000-deep queues, so not every one of the 20,000 arrives).
+    assert count(SIM_REJECTED, the_sim.output) > 1000
 
 
 @pytest.mark.slow
-def test_lost_answers_are_recovered_from_the_sims_cache(procs, ros_node, reference,
-                                                        tmp_path) -> None:
+def test_an_answer_flood_changes_nothing(procs, ros_node, reference, tmp_path) -> None:
+    """Forged answers (right session and step, bad MAC) by the thousand: dropped by offset or
+    rejected by MAC, never trained on; whether one of the run's own answers is lost in the
+    flood (and then recovered by a re-send) depends on how fast this machine drains it."""
     key = write_key_file(tmp_path / "run.key")
     ns = "/t_aflood"
     with Flood(ros_node, ns, "sim/transitions", burst=5000) as flood:
-        the_sim = sim(procs, ns, key)
+        sim(procs, ns, key)
         run = learner(procs, ns, tmp_path / "run", key)
         assert run.wait(timeout=300) == 0, run.output
     assert flood.bursts >= 2, flood.bursts
     assert rows(tmp_path / "run" / "progress.csv") == reference
-    assert count(RESENT, run.output) >= 1 and "mac:" in run.output
+    assert "answers rejected:" in run.output
+
+
+def test_a_repeated_command_is_answered_from_the_cache_never_stepped_twice(
+        procs, ros_node) -> None:
+    """What recovers a lost answer: the learner sends the command again and the sim answers
+    it again, the same answer, without stepping; the next command is the next step."""
+    from espo_msgs.msg import CommandBatch, StepBatch
+    from test_ros_nodes import call_reset, sim_cmd
+
+    from espo_ros.ros.qos import STEP_QOS
+
+    ns = "/t_cache"
+    answers: list = []
+    ros_node.create_subscription(StepBatch, f"{ns}/sim/transitions", answers.append,
+                                 STEP_QOS)
+    pub = ros_node.create_publisher(CommandBatch, f"{ns}/learner/command", STEP_QOS)
+    the_sim = procs(sim_cmd(ns, 4))
+    the_sim.wait_for("ready", timeout=60)
+    assert call_reset(ros_node, ns, 0, 9).success
+
+    def send(step: int, count: int) -> None:
+        pub.publish(CommandBatch(session_id=9, step_index=step, num_envs=4, act_dim=3,
+                                 actions=[0.1] * 12))
+        deadline = time.monotonic() + 20
+        while len(answers) < count:
+            assert time.monotonic() < deadline, f"no answer {count}: {the_sim.output}"
+            time.sleep(0.01)
+
+    deadline = time.monotonic() + 20
+    while pub.get_subscription_count() == 0 or ros_node.count_publishers(
+            f"{ns}/sim/transitions") == 0:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    send(0, 1)
+    send(0, 2)  # the same command again
+    send(1, 3)
+    first, again, second = answers
+    assert again.step_index == first.step_index == 0 and second.step_index == 1
+    assert (list(again.observations), again.header.stamp) == \
+        (list(first.observations), first.header.stamp)
+    dt_ns = first.header.stamp.sec * 10**9 + first.header.stamp.nanosec
+    stamp = second.header.stamp
+    assert stamp.sec * 10**9 + stamp.nanosec == 2 * dt_ns  # two steps, not three
     the_sim.stop()
-    # The sim had answered: the answer was lost on the way and re-sent from its cache.
-    assert count(ANSWERED_AGAIN, the_sim.output) >= 1
+    assert count(ANSWERED_AGAIN, the_sim.output) == 1
 
 
-def test_second_run_in_the_same_namespace_refuses_and_the_first_is_undisturbed(
-        procs, reference, tmp_path) -> None:
-    # One namespace, two runs: both sims answer the reset service and share the command
-    # topic, so which one a reset would lease is a race. The newcomer refuses, naming both.
+def test_second_run_in_the_same_namespace_never_disturbs_the_first(
+        procs, ros_node, reference, tmp_path) -> None:
+    """One namespace, two runs: both sims answer every reset and hear every command. The
+    first run's lease keeps its sim; the newcomer either refuses (it saw two sims publish
+    sim/spec, or two sims answered its session differently) or, if only the free sim took
+    its session, trains correctly on that one. Which of the two depends on discovery timing;
+    neither ever trains on the other run's sim, and the first run is undisturbed."""
     ns = "/t_samens"
-    sim(procs, ns)
+    sim(procs, ns, None, "-p", "lease_timeout:=300.0")  # not lapsed while stopped below
     first = learner(procs, ns, tmp_path / "first")
     first.wait_for("training espo", timeout=120)
     first.popen.send_signal(signal.SIGSTOP)  # mid-run, however fast this machine is
     try:
         second_sim = sim(procs, ns, None, "-p", "seed:=1")
         second_sim.wait_for("ready", timeout=60)
+        deadline = time.monotonic() + 30  # both sims on the graph, as a user would see them
+        while ros_node.count_publishers(f"{ns}/sim/spec") < 2:
+            assert time.monotonic() < deadline, "the second sim was never discovered"
+            time.sleep(0.1)
         second = learner(procs, ns, tmp_path / "second", None, "-p", "seed:=1")
-        assert second.wait(timeout=120) == 2, second.output
+        code = second.wait(timeout=180)
     finally:
         first.popen.send_signal(signal.SIGCONT)
-    assert f"2 sim nodes in {ns} (" in second.output  # the names, as far as discovered
-    assert f"publish {ns}/sim/spec): another run shares this ROS domain" in second.output
-    assert "Traceback" not in second.output and not (tmp_path / "second").exists()
+    assert "Traceback" not in second.output
+    if code == 0:
+        assert rows(tmp_path / "second" / "progress.csv") == \
+            inprocess_reference(tmp_path / "ref1", "--seed", "1")
+    else:
+        assert code == 2, second.output
+        assert (f"2 sim nodes in {ns} (" in second.output
+                or f"two sims in {ns} answered step" in second.output), second.output
+        assert "another run shares this ROS domain and namespace" in second.output
     assert first.wait(timeout=300) == 0, first.output
     assert rows(tmp_path / "first" / "progress.csv") == reference
     second_sim.stop()

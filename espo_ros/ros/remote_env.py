@@ -18,6 +18,7 @@ the executor: one thread hop, and the executor's Python wait-set rebuild, fewer 
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from collections import Counter
@@ -27,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
     DIAGNOSTICS,
@@ -43,11 +45,11 @@ from espo_ros.protocol import (
     LEASED,
     RESET_REQUEST_SIGNED,
     RESET_RESPONSE_SIGNED,
-    STEP_SIGNED,
     RateLimit,
     Signer,
     new_session_id,
 )
+from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_answer, command_msg, msg_to_step, spec_to_dict
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 from espo_ros.ros.taker import SubscriptionTaker
@@ -59,6 +61,22 @@ class SimTimeoutError(RuntimeError):
 
 class SimMismatchError(RuntimeError):
     """The sim nodes found do not fit together or do not fit the run's settings."""
+
+
+class _Deadline:
+    """A timeout that does not count time this process was stopped (SIGSTOP, a suspended
+    terminal) or starved for over a second: the sims had no chance to answer in it."""
+
+    def __init__(self, seconds: float):
+        self.last = time.monotonic()
+        self.at = self.last + seconds
+
+    def left(self) -> float:
+        now = time.monotonic()
+        if now - self.last > 1.0:
+            self.at += now - self.last
+        self.last = now
+        return self.at - now
 
 
 class _SimLink:
@@ -73,6 +91,7 @@ class _SimLink:
         self.spec_fixed = False  # set once connected: later EnvSpecs (a replay) change nothing
         self.spec_topic = in_namespace(ns, SIM_SPEC)
         self.answer: StepBatch | None = None  # the valid answer to the command of next_step
+        self.last_answer: StepBatch | None = None  # the answer used for next_step - 1
         self.next_step = 0
         self.command: CommandBatch | None = None  # the command of next_step, for re-sending
         self.sent_at = 0.0
@@ -80,7 +99,8 @@ class _SimLink:
         self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
                                                  STEP_QOS)
         node.create_subscription(EnvSpec, self.spec_topic, self._on_spec, LATCHED_QOS)
-        self.step_sub = taker.subscribe(StepBatch, in_namespace(ns, SIM_TRANSITIONS), STEP_QOS)
+        self.step_sub = taker.subscribe(StepBatch, in_namespace(ns, SIM_TRANSITIONS), STEP_QOS,
+                                        raw=True)
         self.reset_client = node.create_client(Reset, in_namespace(ns, SIM_RESET))
 
     def _on_spec(self, msg: EnvSpec) -> None:
@@ -91,21 +111,68 @@ class _SimLink:
             self.cond.notify_all()
 
     def take_all(self, env: RemoteVectorEnv) -> None:
-        """Takes every StepBatch that has arrived (never blocks): keeps the valid answer to
-        ``next_step``, drops a genuine repeat (the sim answering a re-sent command again),
-        and has ``env`` count and report everything else."""
-        for msg in SubscriptionTaker.take_all(self.step_sub):
+        """Takes every StepBatch that has arrived (never blocks) and keeps the valid answer to
+        ``next_step``; everything else is dropped, counted and (but answers to earlier steps:
+        the sim answering a re-sent command again, or stale) reported.
+
+        Taken as bytes: session and step index are read by offset, so a flood of foreign
+        messages costs microseconds each and cannot push the run's own answers out of the
+        reader's queue as easily; only an answer of this session for ``next_step`` is
+        decoded and checked in full.
+        """
+        for data in SubscriptionTaker.take_all(self.step_sub):
+            try:
+                session, index = sequence_key(STEP_BATCH_TYPE, data)
+            except (struct.error, IndexError):
+                env.reject(self, -1, ("malformed", "not a StepBatch's bytes"))
+                continue
+            if session != env.session_id:
+                env.reject(self, index, ("session", f"session {session:016x} is not this "
+                                                    f"learner's ({env.session_id:016x})"))
+                continue
+            if index < self.next_step:
+                if index + 1 == self.next_step and self.last_answer is not None:
+                    self._check_same(env, data, index)
+                env.earlier += 1
+                continue
+            if index > self.next_step:
+                env.reject(self, index, ("step_index", f"step index {index} was not asked "
+                                                       f"for (expected {self.next_step})"))
+                continue
+            try:
+                msg = deserialize_message(data, StepBatch)
+            except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
+                env.reject(self, index, ("malformed", "not a StepBatch's bytes"))
+                continue
             problem = check_answer(msg, self.spec, env.session_id, self.next_step, env.signer)
-            if problem is None:
-                if self.answer is None:
-                    self.answer = msg
-                else:
-                    env.repeats += 1
-            elif (problem[0] == "step_index" and msg.step_index < self.next_step
-                  and env.signer.verify(STEP_BATCH_TYPE, msg, STEP_SIGNED)):
-                env.repeats += 1  # an earlier step of this session, answered again
+            if problem is not None:
+                env.reject(self, index, problem)
+            elif self.answer is None:
+                self.answer = msg
             else:
-                env.reject(self, msg, problem)
+                self._refuse_if_different(msg, self.answer, index)
+                env.earlier += 1  # the same answer twice (a re-sent command)
+
+    def _check_same(self, env: RemoteVectorEnv, data: bytes, index: int) -> None:
+        """A late second answer to the step just used: a repeat, or proof of two sims."""
+        try:
+            msg = deserialize_message(data, StepBatch)
+        except Exception:  # noqa: BLE001 - malformed: not an answer at all
+            return
+        if check_answer(msg, self.spec, env.session_id, index, env.signer) is None:
+            self._refuse_if_different(msg, self.last_answer, index)
+
+    def _refuse_if_different(self, msg: StepBatch, used: StepBatch, index: int) -> None:
+        """Two valid answers of this session that differ: two sims in this namespace took
+        this learner's session (another run shares the namespace and domain)."""
+        fields = ("observations", "rewards", "costs", "terminated", "truncated",
+                  "final_env_ids", "final_observations")
+        if (any(list(getattr(msg, f)) != list(getattr(used, f)) for f in fields)
+                or msg.header.stamp != used.header.stamp):
+            raise SimMismatchError(
+                f"two sims in {self.namespace} answered step {index} of this learner's "
+                "session differently: another run shares this ROS domain and namespace; give "
+                "each run its own namespace or ROS domain")
 
 
 class RemoteVectorEnv:
@@ -121,7 +188,7 @@ class RemoteVectorEnv:
         self.session_id = new_session_id()
         self.learner_id = node.get_fully_qualified_name()
         self.rejected: Counter[str] = Counter()  # by reason, without the numbers in it
-        self.repeats = 0
+        self.earlier = 0  # answers to earlier steps: repeats of re-sent commands, or stale
         self.resent = 0
         self.report_limit = RateLimit(per_second=10)
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -154,7 +221,7 @@ class RemoteVectorEnv:
             raise SimTimeoutError(f"{err}: {', '.join(missing())} (is sim_node running in "
                                   "that namespace, in this ROS_DOMAIN_ID?)") from None
         # Discovery of a second sim in a namespace may lag the first EnvSpec a little.
-        settle = time.monotonic() + 0.5
+        settle = time.monotonic() + 1.0
         while True:
             for link in self.links:
                 self._check_alone(link)
@@ -242,7 +309,7 @@ class RemoteVectorEnv:
         A sim still leased to another session (a learner that just stopped, until its lease
         lapses) is asked again every 0.5 s until the step timeout."""
         obs = np.zeros((self.num_envs, self.obs_dim))
-        deadline = time.monotonic() + self.step_timeout
+        deadline = _Deadline(self.step_timeout)
         for link in self.links:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
                 raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
@@ -253,13 +320,13 @@ class RemoteVectorEnv:
             while True:
                 future = calls[id(link)]
                 while not future.done():
-                    if time.monotonic() > deadline:
+                    if deadline.left() <= 0:
                         raise SimTimeoutError(f"sim {link.namespace} did not answer reset "
                                               f"within {self.step_timeout:g} s")
                     time.sleep(0.001)
                 result = future.result()
                 if (result.success or not result.message.startswith(LEASED)
-                        or time.monotonic() + 0.5 > deadline):
+                        or deadline.left() < 0.5):
                     break
                 self._check_alone(link)  # leased to a run that shares this namespace?
                 time.sleep(0.5)
@@ -269,12 +336,12 @@ class RemoteVectorEnv:
             link.command = None
             with self.cond:
                 link.take_all(self)  # answers from before the reset: repeats or foreign
-                link.answer = None
+                link.answer = link.last_answer = None
             obs[sl] = np.frombuffer(result.observations, dtype=np.float64).reshape(
                 -1, self.obs_dim)
         return obs
 
-    def reject(self, link: _SimLink, msg: StepBatch, problem: tuple[str, str]) -> None:
+    def reject(self, link: _SimLink, step_index: int, problem: tuple[str, str]) -> None:
         """Counts an answer that is not used and reports it (at most 10 a second)."""
         kind, problem = problem
         self.rejected[kind] += 1
@@ -283,7 +350,7 @@ class RemoteVectorEnv:
         name = f"{self.learner_id}: answers of {link.namespace}"
         status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=name, message=problem,
                                   hardware_id=self.learner_id)
-        status.values = [KeyValue(key="step_index", value=str(msg.step_index)),
+        status.values = [KeyValue(key="step_index", value=str(step_index)),
                          KeyValue(key="expected_step_index", value=str(link.next_step)),
                          KeyValue(key="rejected_total", value=str(sum(self.rejected.values()))),
                          KeyValue(key="not_reported", value=str(self.report_limit.suppressed))]
@@ -311,15 +378,15 @@ class RemoteVectorEnv:
             link.sent_count = 0
             self._send(link)
         pending = list(self.links)
-        deadline = time.monotonic() + self.step_timeout
+        deadline = _Deadline(self.step_timeout)
         while pending:
             for link in pending:
                 link.take_all(self)
             pending = [link for link in pending if link.answer is None]
             if not pending:
                 break
+            left = deadline.left()
             now = time.monotonic()
-            left = deadline - now
             if left <= 0:
                 raise SimTimeoutError(self._silence_message(pending))
             for link in pending:
@@ -332,7 +399,7 @@ class RemoteVectorEnv:
         msgs = [link.answer for link in self.links]
         for link in self.links:
             link.next_step += 1
-            link.answer = None
+            link.last_answer, link.answer = link.answer, None
         if len(msgs) == 1:
             return msg_to_step(msgs[0])
         parts = [msg_to_step(m) for m in msgs]

@@ -44,12 +44,14 @@ class SubscriptionTaker:
         self.subscriptions = []
         self._wait_set = None
 
-    def subscribe(self, msg_type, topic: str, qos: QoSProfile):
+    def subscribe(self, msg_type, topic: str, qos: QoSProfile, raw: bool = False):
+        """``raw``: take_all returns the serialised bytes (the reader decides what to decode).
+        """
         # Default QoS event callbacks would put event handlers in the executor's wait set,
         # which then wakes on every message too: off.
         sub = self.node.create_subscription(
             msg_type, topic, _not_called, qos, callback_group=self.group,
-            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False), raw=raw)
         self.subscriptions.append(sub)
         return sub
 
@@ -59,7 +61,7 @@ class SubscriptionTaker:
         out = []
         with sub.handle:
             while True:
-                info = sub.handle.take_message(sub.msg_type, False)
+                info = sub.handle.take_message(sub.msg_type, sub.raw)
                 if info is None:
                     return out
                 out.append(info[0])
