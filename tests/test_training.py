@@ -60,7 +60,9 @@ def test_espo_improves_episode_return_on_hopper() -> None:
 def test_espo_changes_sample_count_with_conflict_in_soft_region() -> None:
     # cost_limit 0 with h+ = inf, h- = 0 puts every update in the soft region; the
     # conflict signal alone then decides between X(1 + zeta+) and X(1 + zeta-).
-    _, rows = short_run(epochs=8, steps_per_epoch=1000, num_envs=8, cost_limit=0.0,
+    # Seed 3 sees both aligned and conflicting first parts in 8 updates (seeds 0 to 2 with
+    # log_std_init 0 saw conflicts only).
+    _, rows = short_run(epochs=8, steps_per_epoch=1000, num_envs=8, cost_limit=0.0, seed=3,
                         h_plus=math.inf, h_minus=0.0, zeta_plus=0.5, zeta_minus=-0.4)
     big, small = 8 * math.ceil(1000 * 1.5 / 8), 8 * math.ceil(1000 * 0.6 / 8)
     for row in rows:
@@ -174,7 +176,7 @@ def test_cli_rejects_bad_setting_before_work(tmp_path: Path) -> None:
                            "--set", "zeta_plus=-2", "--out", str(tmp_path / "x")],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
-    assert "zeta_plus" in done.stderr and "expected zeta_plus >= 0" in done.stderr
+    assert "zeta_plus" in done.stderr and "expected 0 <= zeta_plus" in done.stderr
     assert not (tmp_path / "x").exists()
 
 

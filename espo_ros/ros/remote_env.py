@@ -18,27 +18,18 @@ the executor: one thread hop, and the executor's Python wait-set rebuild, fewer 
 
 from __future__ import annotations
 
-import struct
 import threading
 import time
 from collections import Counter
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
     DIAGNOSTICS,
-    LEARNER_COMMAND,
     RESET_TYPE,
-    SIM_RESET,
-    SIM_SPEC,
-    SIM_TRANSITIONS,
-    STEP_BATCH_TYPE,
-    in_namespace,
 )
 from espo_ros.envs.vector_env import VectorStep
 from espo_ros.protocol import (
@@ -49,130 +40,15 @@ from espo_ros.protocol import (
     Signer,
     new_session_id,
 )
-from espo_ros.record.metadata import sequence_key
-from espo_ros.ros.convert import check_answer, command_msg, msg_to_step, spec_to_dict
-from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
+from espo_ros.ros.convert import command_msg, msg_to_step
+from espo_ros.ros.qos import DIAGNOSTICS_QOS
+from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's API too
+    Deadline,
+    SimLink,
+    SimMismatchError,
+    SimTimeoutError,
+)
 from espo_ros.ros.taker import SubscriptionTaker
-
-
-class SimTimeoutError(RuntimeError):
-    """A sim node did not answer within its timeout."""
-
-
-class SimMismatchError(RuntimeError):
-    """The sim nodes found do not fit together or do not fit the run's settings."""
-
-
-class _Deadline:
-    """A timeout that does not count time this process was stopped (SIGSTOP, a suspended
-    terminal) or starved for over a second: the sims had no chance to answer in it."""
-
-    def __init__(self, seconds: float):
-        self.last = time.monotonic()
-        self.at = self.last + seconds
-
-    def left(self) -> float:
-        now = time.monotonic()
-        if now - self.last > 1.0:
-            self.at += now - self.last
-        self.last = now
-        return self.at - now
-
-
-class _SimLink:
-    """Publisher, subscriptions and the reset client of one sim namespace."""
-
-    def __init__(self, node: Node, namespace: str, cond: threading.Condition,
-                 taker: SubscriptionTaker):
-        ns = namespace.rstrip("/")
-        self.namespace = ns or "/"
-        self.cond = cond
-        self.spec: dict | None = None
-        self.spec_fixed = False  # set once connected: later EnvSpecs (a replay) change nothing
-        self.spec_topic = in_namespace(ns, SIM_SPEC)
-        self.answer: StepBatch | None = None  # the valid answer to the command of next_step
-        self.last_answer: StepBatch | None = None  # the answer used for next_step - 1
-        self.next_step = 0
-        self.command: CommandBatch | None = None  # the command of next_step, for re-sending
-        self.sent_at = 0.0
-        self.sent_count = 0
-        self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
-                                                 STEP_QOS)
-        node.create_subscription(EnvSpec, self.spec_topic, self._on_spec, LATCHED_QOS)
-        self.step_sub = taker.subscribe(StepBatch, in_namespace(ns, SIM_TRANSITIONS), STEP_QOS,
-                                        raw=True)
-        self.reset_client = node.create_client(Reset, in_namespace(ns, SIM_RESET))
-
-    def _on_spec(self, msg: EnvSpec) -> None:
-        with self.cond:
-            if self.spec_fixed:
-                return  # a sim's reset re-publishes it unchanged; anything else is foreign
-            self.spec = spec_to_dict(msg)
-            self.cond.notify_all()
-
-    def take_all(self, env: RemoteVectorEnv) -> None:
-        """Takes every StepBatch that has arrived (never blocks) and keeps the valid answer to
-        ``next_step``; everything else is dropped, counted and (but answers to earlier steps:
-        the sim answering a re-sent command again, or stale) reported.
-
-        Taken as bytes: session and step index are read by offset, so a flood of foreign
-        messages costs microseconds each and cannot push the run's own answers out of the
-        reader's queue as easily; only an answer of this session for ``next_step`` is
-        decoded and checked in full.
-        """
-        for data in SubscriptionTaker.take_all(self.step_sub):
-            try:
-                session, index = sequence_key(STEP_BATCH_TYPE, data)
-            except (struct.error, IndexError):
-                env.reject(self, -1, ("malformed", "not a StepBatch's bytes"))
-                continue
-            if session != env.session_id:
-                env.reject(self, index, ("session", f"session {session:016x} is not this "
-                                                    f"learner's ({env.session_id:016x})"))
-                continue
-            if index < self.next_step:
-                if index + 1 == self.next_step and self.last_answer is not None:
-                    self._check_same(env, data, index)
-                env.earlier += 1
-                continue
-            if index > self.next_step:
-                env.reject(self, index, ("step_index", f"step index {index} was not asked "
-                                                       f"for (expected {self.next_step})"))
-                continue
-            try:
-                msg = deserialize_message(data, StepBatch)
-            except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
-                env.reject(self, index, ("malformed", "not a StepBatch's bytes"))
-                continue
-            problem = check_answer(msg, self.spec, env.session_id, self.next_step, env.signer)
-            if problem is not None:
-                env.reject(self, index, problem)
-            elif self.answer is None:
-                self.answer = msg
-            else:
-                self._refuse_if_different(msg, self.answer, index)
-                env.earlier += 1  # the same answer twice (a re-sent command)
-
-    def _check_same(self, env: RemoteVectorEnv, data: bytes, index: int) -> None:
-        """A late second answer to the step just used: a repeat, or proof of two sims."""
-        try:
-            msg = deserialize_message(data, StepBatch)
-        except Exception:  # noqa: BLE001 - malformed: not an answer at all
-            return
-        if check_answer(msg, self.spec, env.session_id, index, env.signer) is None:
-            self._refuse_if_different(msg, self.last_answer, index)
-
-    def _refuse_if_different(self, msg: StepBatch, used: StepBatch, index: int) -> None:
-        """Two valid answers of this session that differ: two sims in this namespace took
-        this learner's session (another run shares the namespace and domain)."""
-        fields = ("observations", "rewards", "costs", "terminated", "truncated",
-                  "final_env_ids", "final_observations")
-        if (any(list(getattr(msg, f)) != list(getattr(used, f)) for f in fields)
-                or msg.header.stamp != used.header.stamp):
-            raise SimMismatchError(
-                f"two sims in {self.namespace} answered step {index} of this learner's "
-                "session differently: another run shares this ROS domain and namespace; give "
-                "each run its own namespace or ROS domain")
 
 
 class RemoteVectorEnv:
@@ -194,7 +70,7 @@ class RemoteVectorEnv:
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.cond = threading.Condition()
         self.taker = SubscriptionTaker(node)
-        self.links = [_SimLink(node, ns, self.cond, self.taker) for ns in namespaces]
+        self.links = [SimLink(node, ns, self.cond, self.taker) for ns in namespaces]
         try:
             self._connect(connect_timeout)
         except BaseException:
@@ -263,7 +139,7 @@ class RemoteVectorEnv:
                                for link in self.links),
                    timeout, "sim node(s) not subscribed to their command topic")
 
-    def _check_alone(self, link: _SimLink) -> None:
+    def _check_alone(self, link: SimLink) -> None:
         """One namespace, one sim: a second publisher of sim/spec (a sim of another run in
         this domain and namespace, a replay) shares its command topic and reset service, so
         which sim a reset leases is a race; refuse it, naming them."""
@@ -287,7 +163,7 @@ class RemoteVectorEnv:
             "seed": int(seed)}, RESET_REQUEST_SIGNED)["mac"]
         return request
 
-    def _checked_reset(self, link: _SimLink, result: Reset.Response) -> Reset.Response:
+    def _checked_reset(self, link: SimLink, result: Reset.Response) -> Reset.Response:
         if not self.signer.verify(RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED):
             raise SimMismatchError(f"the reset answer of sim {link.namespace} is not signed "
                                    "with this run's key: is the sim started with the same "
@@ -309,7 +185,7 @@ class RemoteVectorEnv:
         A sim still leased to another session (a learner that just stopped, until its lease
         lapses) is asked again every 0.5 s until the step timeout."""
         obs = np.zeros((self.num_envs, self.obs_dim))
-        deadline = _Deadline(self.step_timeout)
+        deadline = Deadline(self.step_timeout)
         for link in self.links:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
                 raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
@@ -341,7 +217,7 @@ class RemoteVectorEnv:
                 -1, self.obs_dim)
         return obs
 
-    def reject(self, link: _SimLink, step_index: int, problem: tuple[str, str]) -> None:
+    def reject(self, link: SimLink, step_index: int, problem: tuple[str, str]) -> None:
         """Counts an answer that is not used and reports it (at most 10 a second)."""
         kind, problem = problem
         self.rejected[kind] += 1
@@ -358,12 +234,12 @@ class RemoteVectorEnv:
         diag.header.stamp = self.node.get_clock().now().to_msg()
         self.diag_pub.publish(diag)
 
-    def _send(self, link: _SimLink) -> None:
+    def _send(self, link: SimLink) -> None:
         link.command_pub.publish(link.command)
         link.sent_at = time.monotonic()
         link.sent_count += 1
 
-    def _gone(self, link: _SimLink) -> bool:
+    def _gone(self, link: SimLink) -> bool:
         """Whether the sim node of ``link`` has left the ROS graph."""
         ns, _, name = link.spec["sim_id"].rpartition("/")
         return (name, ns or "/") not in self.node.get_node_names_and_namespaces()
@@ -378,7 +254,7 @@ class RemoteVectorEnv:
             link.sent_count = 0
             self._send(link)
         pending = list(self.links)
-        deadline = _Deadline(self.step_timeout)
+        deadline = Deadline(self.step_timeout)
         while pending:
             for link in pending:
                 link.take_all(self)
@@ -415,7 +291,7 @@ class RemoteVectorEnv:
             final_observations=finals,
             clipped_actions=sum(p.clipped_actions for p in parts))
 
-    def _silence_message(self, pending: list[_SimLink]) -> str:
+    def _silence_message(self, pending: list[SimLink]) -> str:
         parts = []
         for link in pending:
             # A killed process stays listed until its DDS participant lease ends (~20 s).
