@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,24 +19,35 @@ def progress_rows(path: Path) -> list[dict[str, str]]:
                 for row in csv.DictReader(f)]
 
 
-def train(out: Path, task: str, *extra: str) -> subprocess.CompletedProcess:
-    # One update of 2 envs x 100 steps: enough to cross DDS both ways and finish the update.
-    cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--task", task,
-           "--epochs", "1", "--steps-per-epoch", "200", "--num-envs", "2",
-           "--set", "critic_iters=1", "--out", str(out), *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+def inprocess(out: Path, task: str) -> list[dict[str, str]]:
+    """The same update in one process: the CLI, in this test's interpreter."""
+    from espo_ros.cli import main
+
+    assert main(["train", "--inprocess", "--no-record", "--task", task, "--epochs", "1",
+                 "--steps-per-epoch", "200", "--num-envs", "2", "--set", "critic_iters=1",
+                 "--out", str(out)]) == 0
+    return progress_rows(out / "progress.csv")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", list(TASKS))
-def test_every_task_trains_over_ros_with_the_inprocess_metrics(tmp_path: Path, task: str):
-    ros = train(tmp_path / "ros", task)
-    assert ros.returncode == 0, ros.stdout + ros.stderr
-    local = train(tmp_path / "local", task, "--inprocess")
-    assert local.returncode == 0, local.stdout + local.stderr
-    rows = progress_rows(tmp_path / "ros" / "progress.csv")
-    assert len(rows) == 1
-    assert rows == progress_rows(tmp_path / "local" / "progress.csv")
+def test_every_task_trains_over_ros_with_the_inprocess_metrics(procs, tmp_path: Path):
+    """All 9 tasks at once, each a sim and a learner in its own namespace (one update of
+    2 envs x 100 steps: enough to cross DDS both ways and finish the update); the learners
+    take task and num_envs from their sims."""
+    learners = {}
+    for k, task in enumerate(TASKS):
+        sim(procs, f"/t_task{k}", task, 2)
+        learners[task] = procs([
+            node_executable("learner_node"), "--ros-args", "-r", f"__ns:=/t_task{k}",
+            "-p", f"run_dir:={tmp_path / 'ros' / task}", "-p", "epochs:=1",
+            "-p", "steps_per_epoch:=200", "-p", "critic_iters:=1",
+            "-p", "connect_timeout:=120.0"])
+    for task, node in learners.items():
+        assert node.wait(timeout=300) == 0, f"{task}: {node.output}"
+    differ = [task for task in TASKS
+              if progress_rows(tmp_path / "ros" / task / "progress.csv")
+              != inprocess(tmp_path / "local" / task, task)]
+    assert not differ, f"ROS and in-process metrics differ for {differ}"
 
 
 def sim(procs, ns: str, task: str | None = None, num_envs: int | None = None):
