@@ -42,10 +42,12 @@ STATS_TOPIC = in_namespace(DEFAULT_NAMESPACE, LEARNER_STATS)
 # Formatting hints: values arrive as float64 in UpdateStats.values; these columns are
 # written back as the bools and counts the trainer reported (progress.csv: True, 3).
 BOOL_KEYS = frozenset({
-    "Train/LineSearchAccepted", "ESPO/SoftRegion", "ESPO/Conflict", "ESPO/ToppedUp"})
+    "Train/LineSearchAccepted", "ESPO/SoftRegion", "ESPO/Conflict", "ESPO/ToppedUp",
+    "ESPO/ConflictAtDecision", "Train/UpdateSkipped"})
 INT_KEYS = frozenset({
     "Train/Epoch", "TotalEnvSteps", "Metrics/EpisodesFinished", "Train/ClippedActions",
-    "ESPO/SamplesUsed", "ESPO/NextSamples"})
+    "ESPO/SamplesUsed", "ESPO/NextSamples", "ESPO/JcSource", "Train/NonFiniteObs",
+    "Train/SkippedUpdates"})
 FINAL_FRACTION = 0.1
 """Share of the last updates whose mean is the "final" EpRet/EpCost."""
 

@@ -143,10 +143,10 @@ def atomic_write_text(path: Path, text: str) -> None:
 def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
     """A warning when an update is shorter than one episode per env.
 
-    Then updates can finish no episode, and J_c (and so the mode) comes from the window of
-    the last 100 finished episodes, which lags the policy (seen on SafetyReacher-v4 with
-    X = 2000 and 8 envs). Only for tasks whose episodes always run their full length: where
-    episodes end early (a falling Hopper) they finish every update anyway.
+    Then some updates finish no episode, and J_c (and so the mode) comes from this update's
+    cost per step times the horizon (ESPO/JcSource 1), an estimate, not a measured episode
+    cost. Only for tasks whose episodes always run their full length: where episodes end
+    early (a falling Hopper) they finish every update anyway.
     """
     if cfg.task not in FIXED_LENGTH_TASKS:
         return None
@@ -156,8 +156,8 @@ def short_epoch_warning(cfg: TrainConfig, max_episode_steps: int) -> str | None:
         return None
     return (f"espo: warning: an update gives each of the {cfg.num_envs} envs about "
             f"{per_env:.0f} steps, fewer than one {max_episode_steps}-step episode; updates "
-            "that finish no episode take J_c from the last 100 finished episodes, which lags "
-            "the policy. Fewer envs or a larger steps_per_epoch avoid it.")
+            "that finish no episode estimate J_c from their cost per step times the episode "
+            "length (ESPO/JcSource 1). Fewer envs or a larger steps_per_epoch avoid it.")
 
 
 def progress_printer(cfg: TrainConfig, stream: TextIO | None = None):
