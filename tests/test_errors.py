@@ -380,7 +380,8 @@ def test_sim_node_takes_an_integer_idle_timeout() -> None:
     st.tuples(st.sampled_from(["num_envs", "epochs", "seed"]), ros_text | ros_negative_int),
     st.tuples(st.sampled_from(["zeta_plus", "log_std_init", "obs_clip", "critic_lr"]),
               st.sampled_from(["nan", ".nan", "inf", "-inf", "abc"])),
-    st.tuples(st.sampled_from(["step_timeout", "connect_timeout"]), ros_text | st.just("5")),
+    st.tuples(st.sampled_from(["step_timeout", "connect_timeout", "resend_after"]),
+              ros_text | st.sampled_from(["-1.0", "0.0", "nan", "5000.0", "true"])),
     st.tuples(st.just("wait_for_recorder"), st.sampled_from(["3", "abc", "1.5"])),
     st.tuples(st.just("sim_namespaces"), st.sampled_from(["5", "true", "1.5"])),
 ))
@@ -394,7 +395,8 @@ def test_learner_node_refuses_bad_parameters_in_one_line(param: tuple[str, str])
 @pytest.mark.slow
 @PROCS
 @given(st.one_of(
-    st.tuples(st.just("flush_period"), ros_text | st.sampled_from(["1", "true", "[1.0]"])),
+    st.tuples(st.just("flush_period"), ros_text | st.sampled_from(["0.0", "nan", "true",
+                                                                   "[1.0]"])),
     st.tuples(st.just("compression"), ros_text.filter(lambda t: t not in ("zstd", "lz4", "none"))
               | st.just("5")),
     st.tuples(st.sampled_from(["output", "metadata_file"]), st.sampled_from(["5", "1.5",
