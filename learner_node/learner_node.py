@@ -268,9 +268,18 @@ def main(args: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = None
     spinner = None
-    executor = SingleThreadedExecutor()
+    executor = None
     code = EXIT_OK
     try:
+        # A stop signal landing inside the executor's constructor would leave a half-built
+        # executor whose __del__ prints a traceback: signals wait until it is built, then
+        # arrive here, inside the try.
+        stops = {signal.SIGINT, signal.SIGTERM}
+        signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+        try:
+            executor = SingleThreadedExecutor()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, stops)
         node = LearnerNode()
         executor.add_node(node)
         # The executor delivers messages on its own thread; the epoch loop runs here.
@@ -300,7 +309,8 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.flush_publishers()
-        executor.shutdown(timeout_sec=5.0)
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
         if spinner is not None:
             spinner.join(timeout=5.0)  # never destroy what the executor thread still waits on
         if node is not None:
