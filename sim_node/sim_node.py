@@ -18,7 +18,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
@@ -55,7 +55,7 @@ from espo_ros.protocol import (
 from espo_ros.record.fields import f64
 from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_command, spec_msg, step_to_msg
-from espo_ros.ros.node_help import parameter_error, print_help_if_asked
+from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 
 
@@ -123,13 +123,6 @@ class SimNode(Node):
                 description=description, read_only=True, **ranges))
             return self.get_parameter(name).value
 
-        def seconds(value, name: str, note: str) -> float:
-            if (isinstance(value, bool) or not isinstance(value, (int, float))
-                    or not 0 <= value <= 1e9):  # NaN fails too
-                raise ValueError(f"parameter {name}:={value} is invalid; expected a number of "
-                                 f"seconds, 0 <= {name} <= 1e9" + (f" ({note})" if note else ""))
-            return float(value)
-
         task = declare("task", "SafetyHopperVelocity-v1",
                        f"safe task, one of: {', '.join(TASKS)}")
         num_envs = declare("num_envs", 8, "environments stepped per message",
@@ -140,20 +133,15 @@ class SimNode(Node):
         offset = declare("env_index_offset", 0, "global index of this node's first env",
                          integer_range=[IntegerRange(from_value=0, to_value=1 << 30, step=1)])
         clock = declare("publish_clock", True, "publish /clock (only one sim should)")
-        # Dynamic typing for the two durations: "idle_timeout:=5" (an integer) means 5.0.
-        idle = seconds(declare("idle_timeout", 0.0,
-                               "shut down after this many seconds without a command (0: never)",
-                               floating_point_range=[FloatingPointRange(
-                                   from_value=0.0, to_value=1e9, step=0.0)],
-                               dynamic_typing=True), "idle_timeout", "0: never")
+        # The two durations take integers too ("idle_timeout:=5" is 5.0), range-checked.
+        idle = declare_seconds(self, "idle_timeout", 0.0, "shut down after this many seconds "
+                               "without a command (0: never)", 0.0, 1e9)
         key_file = declare("key_file", "",
                            "run key (0600 file): commands must be signed with it, answers "
                            "are (empty: unsigned)")
-        lease = seconds(declare("lease_timeout", 10.0,
-                                "seconds without a message of its session before a lease ends "
-                                "and another learner may open one", floating_point_range=[
-                                    FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)],
-                                dynamic_typing=True), "lease_timeout", "")
+        lease = declare_seconds(self, "lease_timeout", 10.0, "seconds without a message of "
+                                "its session before a lease ends and another learner may "
+                                "open one", 0.0, 1e9)
         task_spec(task)  # unknown task: fail now, with the known names
         return SimParams(task, int(num_envs), int(seed), int(offset), bool(clock),
                          float(idle), str(key_file), float(lease))
@@ -194,9 +182,7 @@ class SimNode(Node):
         self.on_command(msg)
 
     def on_command(self, msg: CommandBatch) -> None:
-        if msg.session_id != self.lease.session:
-            self.reject(self.lease.refusal(msg.session_id), msg.step_index)
-            return
+        """A command of the leased session (on_command_bytes checked it)."""
         if not self.signer.verify(COMMAND_BATCH_TYPE, msg, COMMAND_SIGNED):
             self.reject("bad MAC: not signed with this run's key (key_file)", msg.step_index)
             return
