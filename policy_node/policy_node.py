@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -33,6 +33,7 @@ from espo_ros.deploy.joints import JointLayout
 from espo_ros.deploy.runtime import Decision, PolicyRuntime
 from espo_ros.deploy.safety import ERROR, OK, WARN, CostStatus
 from espo_ros.protocol import RateLimit
+from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS
 from policy_node.params import (
@@ -236,12 +237,8 @@ class PolicyNode(LifecycleNode):
             self.get_logger().error(f"{what}: ERROR: {message}")
         elif changed and log and level == WARN:
             self.get_logger().warn(f"{what}: WARN: {message}")
-        status = DiagnosticStatus(level=bytes([level]), name=f"{self.fqn}: {what}",
-                                  message=message, hardware_id=self.fqn)
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        diag = DiagnosticArray(status=[status])
-        diag.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(diag)
+        self.diag_pub.publish(diagnostic_msg(f"{self.fqn}: {what}", self.fqn, message, values,
+                                             self.get_clock().now().to_msg(), bytes([level])))
 
     def destroy_node(self) -> None:
         if self.counts["actions"]:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
@@ -54,7 +54,7 @@ from espo_ros.protocol import (
 )
 from espo_ros.record.fields import f64
 from espo_ros.record.metadata import sequence_key
-from espo_ros.ros.convert import check_command, spec_msg, step_to_msg
+from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_to_msg
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 
@@ -157,16 +157,11 @@ class SimNode(Node):
         if not self.report_limit.allow(time.monotonic()):
             return
         self.get_logger().warn(f"rejected {what} for step {step_index}: {reason}")
-        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=f"{self.sim_id}: {what}",
-                                  message=reason, hardware_id=self.sim_id)
-        status.values = [KeyValue(key="step_index", value=str(step_index)),
-                         KeyValue(key="expected_step_index", value=str(self.next_step)),
-                         KeyValue(key="rejected_total", value=str(self.rejected)),
-                         KeyValue(key="not_reported",
-                                  value=str(self.report_limit.suppressed))]
-        diag = DiagnosticArray(status=[status])
-        diag.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(diag)
+        self.diag_pub.publish(diagnostic_msg(
+            f"{self.sim_id}: {what}", self.sim_id, reason,
+            {"step_index": step_index, "expected_step_index": self.next_step,
+             "rejected_total": self.rejected, "not_reported": self.report_limit.suppressed},
+            self.get_clock().now().to_msg()))
 
     def on_command_bytes(self, data: bytes) -> None:
         # Cheapest checks first: a flood of foreign commands costs an offset read each.

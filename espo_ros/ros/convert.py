@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from typing import Any, TypeVar
 
 import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from espo_msgs.msg import CommandBatch, EnvSpec, RunInfo, StepBatch, UpdateStats
 
 from espo_ros.contract import COMMAND_BATCH_TYPE, RUN_INFO_TYPE, STEP_BATCH_TYPE
@@ -155,6 +157,16 @@ def spec_to_dict(msg: EnvSpec) -> dict:
             "action_low": np.asarray(msg.action_low), "action_high": np.asarray(msg.action_high),
             "dt": msg.dt, "max_episode_steps": msg.max_episode_steps,
             "env_index_offset": msg.env_index_offset}
+
+
+def diagnostic_msg(name: str, hardware_id: str, message: str, values: Mapping[str, Any],
+                   stamp: Time, level: bytes = DiagnosticStatus.ERROR) -> DiagnosticArray:
+    """A /diagnostics message of one status: the nodes' report of what they refused."""
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    diag = DiagnosticArray(status=[status])
+    diag.header.stamp = stamp
+    return diag
 
 
 def stats_msg(row: Mapping[str, Any], stamp_ns: int | None = None) -> UpdateStats:

@@ -23,7 +23,7 @@ import time
 from collections import Counter
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from espo_msgs.srv import Reset
 from rclpy.node import Node
 
@@ -40,7 +40,7 @@ from espo_ros.protocol import (
     Signer,
     new_session_id,
 )
-from espo_ros.ros.convert import command_msg, msg_to_step
+from espo_ros.ros.convert import command_msg, diagnostic_msg, msg_to_step
 from espo_ros.ros.qos import DIAGNOSTICS_QOS
 from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's API too
     Deadline,
@@ -223,16 +223,12 @@ class RemoteVectorEnv:
         self.rejected[kind] += 1
         if not self.report_limit.allow(time.monotonic()):
             return
-        name = f"{self.learner_id}: answers of {link.namespace}"
-        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=name, message=problem,
-                                  hardware_id=self.learner_id)
-        status.values = [KeyValue(key="step_index", value=str(step_index)),
-                         KeyValue(key="expected_step_index", value=str(link.next_step)),
-                         KeyValue(key="rejected_total", value=str(sum(self.rejected.values()))),
-                         KeyValue(key="not_reported", value=str(self.report_limit.suppressed))]
-        diag = DiagnosticArray(status=[status])
-        diag.header.stamp = self.node.get_clock().now().to_msg()
-        self.diag_pub.publish(diag)
+        self.diag_pub.publish(diagnostic_msg(
+            f"{self.learner_id}: answers of {link.namespace}", self.learner_id, problem,
+            {"step_index": step_index, "expected_step_index": link.next_step,
+             "rejected_total": sum(self.rejected.values()),
+             "not_reported": self.report_limit.suppressed},
+            self.node.get_clock().now().to_msg()))
 
     def _send(self, link: SimLink) -> None:
         link.command_pub.publish(link.command)
