@@ -303,9 +303,14 @@ def test_policy_node_drives_a_sim_like_espo_eval(procs, ros_node, record, tmp_pa
                     "-p", "autostart:=true", "-p", "observation_timeout:=0.0"])
     recorder.wait_for("recording", 60)
     deadline = time.monotonic() + 30
-    while ros_node.count_subscribers("/t_e2e/action") < 1:  # the recorder's
-        assert time.monotonic() < deadline, recorder.output
+    while (ros_node.count_subscribers("/t_e2e/action") < 1  # the recorder's
+           or ros_node.count_publishers("/t_e2e/action") < 1):  # the policy node's
+        assert time.monotonic() < deadline, recorder.output + policy.output
         time.sleep(0.05)
+    # This probe sees both ends; the policy node's writer matches the recorder's reader in
+    # its own participant, moments later on a busy machine (a CI run once recorded no
+    # action at all: the bridge's short episodes were over first).
+    time.sleep(2.0)
     bridge = procs([sys.executable, "-m", "policy_node.sim_bridge", "--sim", "/t_e2e",
                     "--episodes", "3", "--seed", "10000", "--timeout", "60", "--ros-args",
                     "-r", "__ns:=/t_e2e"])
