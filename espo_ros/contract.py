@@ -85,6 +85,11 @@ STATS_QOS = QosProfile(reliability="reliable", durability="volatile", depth=1000
 DIAGNOSTICS_QOS = QosProfile(reliability="reliable", durability="volatile", depth=10)
 # A subscriber that must not drop (the recorder, a replay target) keeps at least this many.
 DEEP_HISTORY = 1000
+# The recorder's reader history: one queue per topic, shared by every writer of it, so a
+# flood of foreign messages fills it too (a soak at load 10 lost 174 of the run's own
+# answers behind a 1000-deep queue). Memory grows only with the backlog (~2 KB a message
+# at N = 16).
+RECORDER_HISTORY = 20_000
 
 
 # ------------------------------------------------------------------- the run's topics

@@ -30,11 +30,11 @@ from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
-    DEEP_HISTORY,
     EXIT_OK,
     EXIT_RECORD_FAILED,
     EXIT_USAGE,
     LEARNER_POLICY,
+    RECORDER_HISTORY,
     RECORDING_REPORT,
     RUN_INFO_TYPE,
     RUN_METADATA,
@@ -116,7 +116,7 @@ class RecorderNode(Node):
             # A deep reader history: a recorder that falls behind for a moment must not drop.
             self.create_subscription(message_class(topic.type_name), topic.name,
                                      self._callback(topic),
-                                     rclpy_qos(topic.qos, min_depth=DEEP_HISTORY), raw=True)
+                                     rclpy_qos(topic.qos, min_depth=RECORDER_HISTORY), raw=True)
         self.heartbeat = self.get_parameter("heartbeat_file").value
         if self.heartbeat:
             Path(self.heartbeat).touch()
@@ -215,7 +215,7 @@ def extra_topics(entries: list[str]) -> list[Topic]:
                              "/NAME=pkg/msg/Type of an installed type, e.g. "
                              "/action=std_msgs/msg/Float64MultiArray") from None
         topics.append(Topic(name, type_name, QosProfile(reliability="reliable",
-                                                         depth=DEEP_HISTORY)))
+                                                         depth=RECORDER_HISTORY)))
     return topics
 
 
