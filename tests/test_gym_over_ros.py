@@ -44,10 +44,11 @@ def registered():
     register_envs()  # idempotent
 
 
-def test_transitions_and_costs_equal_the_inprocess_env(sims) -> None:
+def test_transitions_and_costs_equal_the_inprocess_env(sims, ros_node) -> None:
     from espo_ros.envs.vector_env import SafeVectorEnv
 
-    envs = gymnasium.make_vec("espo_ros/RosSim-v0", num_envs=4, sim=VEC)
+    # On a node of the caller's, spun by the caller (the other tests: the env's own context).
+    envs = gymnasium.make_vec("espo_ros/RosSim-v0", num_envs=4, sim=VEC, node=ros_node)
     local = SafeVectorEnv(TASK, 4)
     try:
         assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
