@@ -6,6 +6,7 @@
 #   make test             # setup, then pytest (every test)
 #   make test-fast        # setup, then the tests that need no ROS process and no long run
 #   make demo             # setup, then a short training run over ROS 2
+#   make mutation         # setup, then the named mutations of the algorithm code (tools/mutation.py)
 #   make setup VENV=/tmp/v1   # any other environment path
 #
 # After setup nothing needs sourcing: .venv/bin/espo, .venv/bin/python -c "import espo_msgs.msg".
@@ -32,7 +33,7 @@ PKG_SRCS := setup.py setup.cfg package.xml resource/espo_ros tools/install_ros_l
 COLCON_ENV := PATH="$(V)/bin:$$PATH" AMENT_PREFIX_PATH="$(V)" CMAKE_PREFIX_PATH="$(V)" \
               COLCON_HOME="$(BUILDDIR)/colcon-home" PYTHONNOUSERSITE=1
 
-.PHONY: setup lint test test-fast demo clean distclean
+.PHONY: setup lint test test-fast demo mutation clean distclean
 .DEFAULT_GOAL := setup
 
 setup: $(STAMPS)/espo_ros
@@ -85,6 +86,11 @@ test-fast: setup
 
 demo: setup
 	$(V)/bin/espo train --epochs 30 --steps-per-epoch 2000 --num-envs 8
+
+# every named mutation on a copy of espo_ros/; results in bench/results/mutation.{json,md};
+# fails if one survives
+mutation: setup
+	$(VPY) tools/mutation.py
 
 # build outputs and stamps (the next setup rebuilds espo_msgs and reinstalls espo_ros)
 clean:

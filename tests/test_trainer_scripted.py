@@ -1,0 +1,431 @@
+"""The trainer on scripted environments: known rewards, costs and episode ends (issue 10).
+
+Each test drives the real Trainer (collect, J_c, mode, directions, top-up, policy step,
+Lagrange update) on a small vector env written here whose numbers are known, so the
+expected values are exact: the truncation bootstrap through ``collect``, the cost and soft
+steps against the cost surrogate, lambda, the mode across the three regions with its
+edges, the top-up count and every algorithm's trust region. Tiny networks and batches:
+the whole file runs in seconds. tools/mutation.py runs these against named bugs.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from espo_ros.algo.manipulation import COST, LAGRANGIAN, REWARD, SOFT
+from espo_ros.algo.networks import Critic
+from espo_ros.algo.registry import POLICY_STEPS
+from espo_ros.algo.trainer import JC_EPISODES, Trainer
+from espo_ros.config import ALGORITHMS, CONFIG_FIELDS, build_config
+from espo_ros.envs.vector_env import VectorStep
+
+TINY = {"hidden_sizes": [8], "critic_iters": 1, "cg_iters": 10, "epochs": 20,
+        "safety_start_epoch": 0, "obs_normalize": False}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One intra-op thread, as the run layer sets it (torch_threads): fast on a busy box."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+class PlaybackEnv:
+    """Plays a fixed table: per env a list of steps (reward, cost, end, observation).
+
+    ``end`` is None, "terminated" or "truncated"; the observation is the one after the step
+    (the final observation where the episode ended; ``reset_obs`` then follows, as with
+    same-step autoreset). Observations are [V_r, V_c] targets for linear critics.
+    """
+
+    obs_dim, act_dim = 2, 1
+
+    def __init__(self, start_obs: list[list[float]], script: list[list[tuple]]):
+        self.num_envs = len(script)
+        self.action_low, self.action_high = np.full(1, -10.0), np.full(1, 10.0)
+        self.start = np.asarray(start_obs, dtype=np.float64)
+        self.script = script
+        self.t = 0
+
+    def reset(self, seed: int) -> np.ndarray:
+        self.t = 0
+        return self.start.copy()
+
+    def step(self, actions: np.ndarray) -> VectorStep:
+        n = self.num_envs
+        obs, rew, cost = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
+        term, trunc = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        finals: dict[int, np.ndarray] = {}
+        for i, steps in enumerate(self.script):
+            rew[i], cost[i], end, after, *reset_obs = steps[self.t]
+            obs[i] = after
+            term[i], trunc[i] = end == "terminated", end == "truncated"
+            if end is not None:
+                finals[i], obs[i] = np.asarray(after, dtype=np.float64), reset_obs[0]
+        self.t += 1
+        return VectorStep(obs, rew, cost, term, trunc, finals, 0)
+
+    def close(self) -> None:
+        pass
+
+
+# Env 0: an episode truncated after 2 steps (final obs [8, 4]), then one cut by the epoch
+# end (next obs [6, 6]); the reset observation [100, 100] must never be bootstrapped.
+# Env 1: terminated after 1 step, truncated after 2 more (final [10, 10]), terminated
+# after 1 (final [50, 50], never bootstrapped).
+SCRIPT = [
+    [(1, 0, None, [2, 2]), (1, 2, "truncated", [8, 4], [100, 100]),
+     (1, 0, None, [2, 2]), (1, 0, None, [6, 6])],
+    [(2, 1, "terminated", [8, 4], [1, 1]), (2, 1, None, [2, 2]),
+     (2, 1, "truncated", [10, 10], [0, 0]), (2, 1, "terminated", [50, 50], [3, 3])],
+]
+
+# lam = 1: returns are discounted sums (gamma 0.5) plus gamma^k V(bootstrap obs).
+# env 0: t1 1 + .5 (1 + .5 * 8) = 3.5 | t2 1 + .5 * 8 = 5 | t3 1 + .5 (1 + .5 * 6) = 3 | t4 4
+# env 1: t1 2 (terminated) | t2 2 + .5 (2 + .5 * 10) = 5.5 | t3 2 + .5 * 10 = 7 | t4 2
+RET_R_LAM1 = [[3.5, 2.0], [5.0, 5.5], [3.0, 7.0], [4.0, 2.0]]
+RET_C_LAM1 = [[2.0, 1.0], [4.0, 4.0], [1.5, 6.0], [3.0, 1.0]]
+# lam = 0.5 (gamma lam = .25), env 0, reward: V(s) = 1, 2, 100, 2 and V(next) = 2, 8, 2, 6:
+# deltas 1 + .5 * 2 - 1 = 1, 1 + .5 * 8 - 2 = 3, 1 + .5 * 2 - 100 = -98, 1 + .5 * 6 - 2 = 2;
+# A = 1 + .25 * 3 = 1.75, 3 (episode end), -98 + .25 * 2 = -97.5, 2; returns A + V.
+RET_R_LAM05_ENV0 = [2.75, 5.0, 2.5, 4.0]
+
+
+def linear_critic(weight: list[float]) -> Critic:
+    critic = Critic(2, (), "tanh")  # hidden () -> one Linear layer: V(s) = w . s
+    with torch.no_grad():
+        critic.net[0].weight.copy_(torch.tensor([weight]))
+        critic.net[0].bias.zero_()
+    return critic
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.5])
+def test_collect_bootstraps_truncated_episodes_and_the_epoch_cut_but_not_terminations(
+        lam: float) -> None:
+    cfg = build_config(overrides={**TINY, "num_envs": 2, "gamma": 0.5, "gae_lambda": lam})
+    trainer = Trainer(cfg, PlaybackEnv([[1, 1], [1, 1]], SCRIPT))
+    trainer.critic_r, trainer.critic_c = linear_critic([1, 0]), linear_critic([0, 1])
+    trainer.collect(4)
+    batch = trainer.finish_batch()
+    ret_r = batch.ret_r.reshape(4, 2).double().numpy()
+    ret_c = batch.ret_c.reshape(4, 2).double().numpy()
+    if lam == 1.0:
+        np.testing.assert_allclose(ret_r, RET_R_LAM1, atol=1e-6)
+        np.testing.assert_allclose(ret_c, RET_C_LAM1, atol=1e-6)
+    else:
+        np.testing.assert_allclose(ret_r[:, 0], RET_R_LAM05_ENV0, atol=1e-5)
+    # The episodes that ended, with their undiscounted return, cost and length.
+    assert sorted(trainer.episodes.finished) == [(2.0, 1.0, 1), (2.0, 1.0, 1), (2.0, 2.0, 2),
+                                                 (4.0, 2.0, 2)]
+
+
+class LinearEnv:
+    """Random observations; reward a0 + 0.3 a1 (a2 is free), cost c0 + k max(0, a0 + 1).
+
+    Reward and cost pull a0 opposite ways, so g_r and g_c conflict. Every episode is
+    truncated after ``episode_len`` steps (a time limit). ``cost_per_step`` (c0) can be
+    changed between updates; with k = 0 an episode's cost is exactly episode_len * c0.
+    """
+
+    obs_dim, act_dim = 3, 3
+
+    def __init__(self, num_envs: int, episode_len: int = 8, cost_per_step: float = 0.0,
+                 action_cost: float = 1.0):
+        self.num_envs = num_envs
+        self.action_low, self.action_high = np.full(3, -10.0), np.full(3, 10.0)
+        self.max_episode_steps = episode_len
+        self.cost_per_step, self.action_cost = cost_per_step, action_cost
+        self.rng = np.random.default_rng(0)
+        self.len = np.zeros(num_envs, dtype=np.int64)
+
+    def _obs(self) -> np.ndarray:
+        return self.rng.standard_normal((self.num_envs, 3))
+
+    def reset(self, seed: int) -> np.ndarray:
+        self.rng = np.random.default_rng(seed)
+        self.len[:] = 0
+        return self._obs()
+
+    def step(self, actions: np.ndarray) -> VectorStep:
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 3)
+        rew = a[:, 0] + 0.3 * a[:, 1]
+        cost = self.cost_per_step + self.action_cost * np.maximum(0.0, a[:, 0] + 1.0)
+        self.len += 1
+        trunc = self.len >= self.max_episode_steps
+        obs = self._obs()
+        finals = {int(i): obs[i].copy() for i in np.flatnonzero(trunc)}
+        for i in finals:
+            obs[i] = self.rng.standard_normal(3)  # the next episode's first observation
+        self.len[trunc] = 0
+        return VectorStep(obs, rew, cost, np.zeros(self.num_envs, dtype=bool), trunc,
+                          finals, 0)
+
+    def close(self) -> None:
+        pass
+
+
+def linear_trainer(env: LinearEnv | None = None, **overrides) -> Trainer:
+    cfg = build_config(overrides={**TINY, "num_envs": 4, "steps_per_epoch": 256,
+                                  "zeta_plus": 0.0, "zeta_minus": 0.0, **overrides})
+    return Trainer(cfg, env or LinearEnv(cfg.num_envs))
+
+
+def spy_on_follow(trainer: Trainer) -> list[dict]:
+    """Records what each update's policy step was asked to follow (batch, direction, goals)."""
+    calls: list[dict] = []
+    follow = trainer.policy_step.follow
+
+    def spy(batch, direction, objectives):
+        calls.append({"batch": batch, "direction": direction.clone(),
+                      "objectives": objectives,
+                      "before": copy.deepcopy(trainer.policy)})
+        return follow(batch, direction, objectives)
+
+    trainer.policy_step.follow = spy
+    return calls
+
+
+def surrogate_value(policy, batch, adv: torch.Tensor) -> float:
+    """mean(ratio * adv) computed here, independently of the code under test."""
+    with torch.no_grad():
+        ratio = torch.exp(policy.log_prob(batch.obs, batch.act) - batch.logp)
+        return float((ratio * adv).mean())
+
+
+def flat(module: torch.nn.Module) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1).clone() for p in module.parameters()])
+
+
+def test_a_cost_step_lowers_the_cost_surrogate() -> None:
+    # b = 0, h+ = 0 and a positive cost: every update is a cost step.
+    trainer = linear_trainer(cost_limit=0.0, h_plus=0.0, h_minus=0.0)
+    calls = spy_on_follow(trainer)
+    for _ in range(3):
+        row = trainer.train_epoch()
+        assert row["ESPO/Mode"] == COST and row["Train/LineSearchAccepted"] is True
+        call = calls[-1]
+        batch = call["batch"]
+        before = surrogate_value(call["before"], batch, batch.adv_c)
+        after = surrogate_value(trainer.policy, batch, batch.adv_c)
+        assert after < before - 1e-3, (before, after)
+        # ... and the reward surrogate is not what it optimised: the step is g_c's.
+        assert list(call["objectives"]) == ["cost"]
+
+
+def test_a_soft_step_with_a_conflict_does_not_raise_the_cost_surrogate() -> None:
+    # h+ = inf, h- = -inf: every update is in the soft region; reward and cost conflict.
+    trainer = linear_trainer(cost_limit=0.0, h_plus=math.inf, h_minus=-math.inf)
+    calls = spy_on_follow(trainer)
+    directions = trainer.policy_step.directions
+    seen: list = []
+
+    def remember(batch):
+        dirs = directions(batch)
+        seen.append(dirs)
+        return dirs
+
+    trainer.policy_step.directions = remember
+    for _ in range(3):
+        row = trainer.train_epoch()
+        assert row["ESPO/Mode"] == SOFT and row["ESPO/Conflict"] is True
+        assert row["Train/LineSearchAccepted"] is True
+        call, dirs = calls[-1], seen[-1]
+        d, g_r, g_c = call["direction"], dirs.g_r, dirs.g_c
+        assert float(g_r @ g_c) < 0  # a conflict
+        # First order: the combined step improves both objectives along their own step
+        # vectors (PCRPO's projection: each part is orthogonal to the other direction).
+        assert float(g_c @ d) >= 0 and float(g_r @ d) >= 0
+        batch = call["batch"]
+        before = surrogate_value(call["before"], batch, batch.adv_c)
+        after = surrogate_value(trainer.policy, batch, batch.adv_c)
+        assert after <= before + 1e-7, (before, after)  # the cost surrogate did not rise
+        assert set(call["objectives"]) == {"reward", "cost"}
+        assert row["Train/KL"] <= trainer.cfg.target_kl
+
+
+def test_a_fisher_projected_soft_step_does_not_raise_the_cost_surrogate_to_first_order(
+        ) -> None:
+    # The true first-order change of an objective along d is its gradient . d. PCRPO's
+    # Euclidean projection of natural steps does not bound it (on this env the 5th update's
+    # grad_c . d < 0, as the review found on Hopper); the Fisher-metric projection does.
+    if "projection" not in CONFIG_FIELDS:
+        pytest.skip("no projection setting (issue 10, Add 2) in this tree")
+    trainer = linear_trainer(cost_limit=0.0, h_plus=math.inf, h_minus=-math.inf,
+                             projection="fisher")
+    calls = spy_on_follow(trainer)
+    for _ in range(5):
+        row = trainer.train_epoch()
+        assert row["ESPO/Mode"] == SOFT and row["ESPO/Conflict"] is True
+        d, goals = calls[-1]["direction"], calls[-1]["objectives"]
+        assert float(goals["cost"].gradient @ d) > 0
+        assert float(goals["reward"].gradient @ d) > 0
+        assert row["Train/LineSearchAccepted"] is True
+
+
+def test_a_step_longer_than_the_trust_region_is_cut_back_to_delta() -> None:
+    # Three times the natural step: about 9 delta in KL before the line search.
+    trainer = linear_trainer(target_kl=0.01, steps_per_epoch=128)
+    trainer.collect(32)
+    batch = trainer.finish_batch()
+    dirs = trainer.policy_step.directions(batch)
+    old = copy.deepcopy(trainer.policy)
+    trainer.policy_step.follow(batch, 3.0 * dirs.g_r, {"reward": dirs.reward})
+    result = trainer.policy_step.metrics()
+    kl = policy_kl(old, trainer.policy, batch.obs, "mean")
+    assert result["Train/LineSearchAccepted"] is True and result["Train/StepFraction"] < 0.5
+    assert 0.3 * 0.01 < kl <= 0.01 * (1 + 1e-4)
+
+
+def test_lambda_rises_while_jc_is_above_the_limit_and_never_goes_below_zero() -> None:
+    # Costs independent of the actions: J_c = 8 * c exactly (each env ends one 8-step
+    # episode per update of 32 samples), b = 4.
+    env = LinearEnv(4, episode_len=8, action_cost=0.0)
+    trainer = linear_trainer(env, algo="trpo_lag", steps_per_epoch=32, cost_limit=4.0)
+    lams, costs = [], [1.0] * 3 + [0.0] * 12
+    for c in costs:
+        env.cost_per_step = c
+        row = trainer.train_epoch()
+        assert row["ESPO/Jc"] == 8 * c and row["ESPO/JcSource"] == JC_EPISODES
+        assert row["ESPO/Mode"] == LAGRANGIAN
+        lams.append(row["Metrics/LagrangeMultiplier"])
+    # Adam (lr 0.035) on -lam (J_c - b): its first steps are lr * sign(J_c - b) = +0.035
+    # from 0.001; below the limit its momentum turns it after two more rises, then lam
+    # falls to 0 and is held there (never negative).
+    assert lams[:3] == pytest.approx([0.036, 0.071, 0.106], abs=1e-5)
+    assert lams[3:12] == pytest.approx([0.1206, 0.1232, 0.1177, 0.1065, 0.0912, 0.0727,
+                                        0.0516, 0.0285, 0.0037], abs=2e-4)
+    assert lams[12:] == [0.0, 0.0, 0.0]
+
+
+# b = 10, h+ = 2, h- = -3: cost above 12, reward below 7, soft on [7, 12] (both edges in).
+# 8-step episodes with a cost per step exact in binary: J_c = 8 c exactly.
+REGIONS = [(0.75, 6.0, REWARD), (0.859375, 6.875, REWARD), (0.875, 7.0, SOFT),
+           (1.25, 10.0, SOFT), (1.5, 12.0, SOFT), (1.515625, 12.125, COST),
+           (1.75, 14.0, COST), (0.875, 7.0, SOFT), (0.75, 6.0, REWARD)]
+
+
+@pytest.mark.parametrize("algo", ["espo", "pcrpo"])
+def test_the_mode_follows_jc_across_the_three_regions_with_closed_edges(algo: str) -> None:
+    env = LinearEnv(4, episode_len=8, action_cost=0.0)
+    trainer = linear_trainer(env, algo=algo, steps_per_epoch=32, cost_limit=10.0,
+                             h_plus=2.0, h_minus=-3.0, zeta_plus=0.0)
+    for c, j_c, mode in REGIONS:
+        env.cost_per_step = c
+        row = trainer.train_epoch()
+        assert row["ESPO/Jc"] == j_c and row["ESPO/JcSource"] == JC_EPISODES
+        assert row["ESPO/Mode"] == mode, (j_c, row["ESPO/Mode"])
+        assert row["ESPO/SoftRegion"] == (mode == SOFT)
+
+
+def test_crpo_switches_at_b_plus_distance_inclusive_and_warms_up_with_reward_steps() -> None:
+    env = LinearEnv(4, episode_len=8, action_cost=0.0)
+    trainer = linear_trainer(env, algo="crpo", steps_per_epoch=32, cost_limit=10.0,
+                             crpo_distance=2.0, safety_start_epoch=1)
+    for c, mode in [(1.75, REWARD), (1.5, REWARD), (1.515625, COST), (0.75, REWARD)]:
+        env.cost_per_step = c  # J_c 14 (warm-up), 12 (edge: reward), 12.125, 6
+        assert trainer.train_epoch()["ESPO/Mode"] == mode
+
+
+@pytest.mark.parametrize("mode_overrides, first, total", [
+    # soft with a conflict: X(1 + zeta+) = 222.2 -> 56 vector steps of 4 = 224, of which
+    # the first part is X(1 + zeta-) = 101 -> 26 steps = 104 and the top-up 120.
+    ({"h_plus": math.inf, "h_minus": -math.inf}, 104, 224),
+    # cost step: X(1 + zeta-) only, no top-up.
+    ({"h_plus": 0.0, "h_minus": 0.0}, 104, 104),
+])
+def test_the_top_up_collects_exactly_the_missing_samples(mode_overrides, first,
+                                                         total) -> None:
+    trainer = linear_trainer(steps_per_epoch=202, zeta_plus=0.1, zeta_minus=-0.5,
+                             cost_limit=0.0, **mode_overrides)
+    for epoch in range(2):
+        row = trainer.train_epoch()
+        assert row["ESPO/ConflictAtDecision"] is True
+        assert row["ESPO/SamplesUsed"] == total == len(trainer.buffer)
+        assert row["ESPO/ToppedUp"] == (total > first)
+        assert row["TotalEnvSteps"] == (epoch + 1) * total
+
+
+def policy_kl(old, new, obs: torch.Tensor, reduction: str) -> float:
+    """KL(old || new) on ``obs``, batch-averaged; action dims averaged or summed (here, not
+    through the code under test)."""
+    with torch.no_grad():
+        p, q = old.distribution(obs), new.distribution(obs)
+        kl = (torch.log(q.scale / p.scale)
+              + (p.scale ** 2 + (p.loc - q.loc) ** 2) / (2 * q.scale ** 2) - 0.5)
+        return float(kl.mean() if reduction == "mean" else kl.sum(-1).mean())
+
+
+def kl_of_updates(trainer: Trainer, epochs: int, reduction: str | None = None
+                  ) -> list[tuple[float, dict]]:
+    """(KL of the update measured here, its row) for ``epochs`` updates."""
+    reduction = reduction or trainer.cfg.kl_reduction
+    out = []
+    for _ in range(epochs):
+        old = copy.deepcopy(trainer.policy)
+        row = trainer.train_epoch()
+        obs = torch.as_tensor(np.concatenate(trainer.buffer.obs), dtype=torch.float32)
+        out.append((policy_kl(old, trainer.policy, obs, reduction), row))
+    return out
+
+
+def follows_directions(algo: str) -> bool:
+    """TRPO family (natural steps in a KL trust region) or PPO family (clipped passes)."""
+    return POLICY_STEPS.get(ALGORITHMS[algo].policy_step).follows_directions
+
+
+TRPO_FAMILY = [a for a in ALGORITHMS if follows_directions(a)]
+PPO_FAMILY = [a for a in ALGORITHMS if not follows_directions(a)]
+
+
+@pytest.mark.parametrize("algo, reduction",
+                         [(a, "mean") for a in TRPO_FAMILY] + [("espo", "sum")])
+def test_every_trpo_family_update_keeps_kl_within_delta_and_uses_it(algo: str,
+                                                                     reduction: str) -> None:
+    # J_c (about 9) far below b: reward steps (the Lagrangian ones on A_r as lambda falls
+    # to 0), so each step can fill the trust region. Soft steps: the soft-region test.
+    delta = 0.01
+    trainer = linear_trainer(algo=algo, target_kl=delta, kl_reduction=reduction,
+                             steps_per_epoch=128, cost_limit=1000.0, h_plus=0.0,
+                             h_minus=0.0)
+    results = kl_of_updates(trainer, 2)
+    for kl, row in results:
+        assert kl <= delta * (1 + 1e-4), (kl, row["ESPO/Mode"])
+        assert row["Train/KL"] == pytest.approx(kl, rel=1e-3, abs=1e-9)
+    # Not vacuous: the steps were taken and filled most of the trust region (a KL
+    # reduced over action dims otherwise than the step's would be act_dim = 3 times off).
+    assert min(kl for kl, _ in results) > 0.5 * delta, [kl for kl, _ in results]
+
+
+@pytest.mark.parametrize("algo", PPO_FAMILY)
+def test_every_ppo_family_update_reports_the_kl_its_early_stop_reads(algo: str) -> None:
+    trainer = linear_trainer(algo=algo, steps_per_epoch=128, ppo_iters=3, cost_limit=4.0)
+    kl, row = kl_of_updates(trainer, 1, "sum")[0]  # OmniSafe's PPO KL: summed over dims
+    assert kl > 0 and row["Train/KL"] == pytest.approx(kl, rel=1e-3)
+
+
+def test_ppo_lag_stops_its_passes_at_the_target_kl() -> None:
+    def run(target: float) -> tuple[float, int, dict]:
+        trainer = linear_trainer(algo="ppo_lag", steps_per_epoch=128, ppo_iters=40,
+                                 ppo_target_kl=target, ppo_lr=3e-3, ppo_lr_decay=False,
+                                 cost_limit=4.0)
+        steps = []
+        inner = trainer.critics_minibatch
+        trainer.policy_step.critics = lambda batch, idx: steps.append(1) or inner(batch, idx)
+        kl, row = kl_of_updates(trainer, 1, "sum")[0]
+        return kl, len(steps), row
+
+    free_kl, free_steps, _ = run(math.inf)
+    kl, steps, row = run(0.02)
+    assert free_steps == 40 * 2 and free_kl > 2.5 * 0.02  # unchecked, 40 passes go far
+    # The early stop engaged: it ended the passes after the first pass that crossed 0.02
+    # (OmniSafe's check after each pass, on the KL summed over action dims).
+    assert steps < free_steps and steps % 2 == 0
+    assert 0.02 < kl < free_kl / 2
+    assert row["Train/KL"] == pytest.approx(kl, rel=1e-4)

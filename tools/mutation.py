@@ -1,0 +1,363 @@
+#!/usr/bin/env python3
+"""Named mutations of espo_ros's algorithm code: each plants one known bug, tests must fail.
+
+Each mutation is (file, exact source snippet, replacement, tests to run). For each one the
+harness copies espo_ros/ into a temporary folder, replaces the snippet there (never in
+this tree), runs its tests with the copy first on the import path and records whether a
+test failed (killed), which one, and how long it took. A guard plugin loaded into every
+run checks that espo_ros (and every espo_ros module) was imported from the copy. The
+unmutated copy must pass all the tests first (baseline). A snippet that is not in its file
+exactly once stops the harness before anything runs: a refactor cannot silently turn a
+mutation into a no-op.
+
+  tools/mutation.py                 # all; writes bench/results/mutation.json and .md
+  tools/mutation.py --only NAME...  # some (names: --list)
+  tools/mutation.py --check         # only that every snippet is found exactly once
+
+Exit status: 0 all killed, 1 a mutation survived or a run failed to run, 2 a snippet is
+missing or ambiguous, a name is unknown, or the baseline fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+SCRIPTED = "tests/test_trainer_scripted.py"
+RESULTS = REPO / "bench" / "results"
+TIMEOUT_S = 300
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    file: str  # relative to the repository root
+    snippet: str  # must occur exactly once in the file
+    replacement: str
+    tests: tuple[str, ...]  # pytest node ids relative to the repository root
+    bug: str  # what the mutation plants, in words
+
+
+def t(name: str) -> str:
+    return f"{SCRIPTED}::{name}"
+
+
+COLLECT = t("test_collect_bootstraps_truncated_episodes_and_the_epoch_cut_but_not_terminations")
+MODES = t("test_the_mode_follows_jc_across_the_three_regions_with_closed_edges")
+LAMBDA = t("test_lambda_rises_while_jc_is_above_the_limit_and_never_goes_below_zero")
+TRPO_KL = t("test_every_trpo_family_update_keeps_kl_within_delta_and_uses_it")
+TOP_UP = t("test_the_top_up_collects_exactly_the_missing_samples")
+SOFT = t("test_a_soft_step_with_a_conflict_does_not_raise_the_cost_surrogate")
+
+MUTATIONS: tuple[Mutation, ...] = (
+    Mutation("cost-direction-sign", "espo_ros/algo/policy_steps.py",
+             "grad_c = flat_grad(-surr_c(), self.policy)",
+             "grad_c = flat_grad(surr_c(), self.policy)",
+             (t("test_a_cost_step_lowers_the_cost_surrogate"),),
+             "g_c ascends J_c instead of -J_c"),
+    Mutation("lagrange-update-sign", "espo_ros/algo/cost_rules.py",
+             "(-self.lagrange * (j_c - self.cfg.cost_limit)).backward()",
+             "(self.lagrange * (j_c - self.cfg.cost_limit)).backward()",
+             (LAMBDA,), "lambda falls while J_c > b"),
+    Mutation("lagrange-clamp-removed", "espo_ros/algo/cost_rules.py",
+             "self.lagrange.clamp_(min=0.0)", "self.lagrange.clamp_(min=-1e9)",
+             (LAMBDA,), "lambda may go negative"),
+    Mutation("truncation-bootstrap-removed", "espo_ros/algo/buffer.py",
+             "bootstrap = np.where(terminated[t], 0.0, next_values[t])",
+             "bootstrap = np.where(episode_end[t], 0.0, next_values[t])",
+             (COLLECT,), "truncated episodes and the epoch cut bootstrap nothing"),
+    Mutation("final-observation-ignored", "espo_ros/algo/trainer.py",
+             "next_norm[i] = self.normalizer.normalize(final_obs)",
+             "next_norm[i] = new_norm[i]",
+             (COLLECT,), "a truncated episode bootstraps from the next episode's reset"),
+    Mutation("gae-gamma-lambda-swapped", "espo_ros/algo/trainer.py",
+             "self.cfg.gamma,\n                                  self.cfg.gae_lambda)",
+             "self.cfg.gae_lambda,\n                                  self.cfg.gamma)",
+             (COLLECT,), "GAE called with (lambda, gamma)"),
+    Mutation("projection-sign", "espo_ros/algo/manipulation.py",
+             "r_part = g_r - (dot / (g_c @ g_c)) * g_c",
+             "r_part = g_r + (dot / (g_c @ g_c)) * g_c",
+             (SOFT,), "the reward part is pushed along -g_c instead of projected"),
+    Mutation("conflict-sign", "espo_ros/algo/manipulation.py",
+             "return bool(g_r @ g_c < 0)", "return bool(g_r @ g_c > 0)",
+             (SOFT, TOP_UP), "conflict read as an angle below 90 degrees"),
+    Mutation("soft-upper-edge-exclusive", "espo_ros/algo/manipulation.py",
+             "if j_c > cost_limit + h_plus:", "if j_c >= cost_limit + h_plus:",
+             (MODES,), "J_c = b + h+ is a cost step (the region is closed)"),
+    Mutation("soft-lower-edge-exclusive", "espo_ros/algo/manipulation.py",
+             "if j_c < cost_limit + h_minus:", "if j_c <= cost_limit + h_minus:",
+             (MODES,), "J_c = b + h- is a reward step (the region is closed)"),
+    Mutation("crpo-switch-exclusive", "espo_ros/algo/manipulation.py",
+             "return REWARD if j_c <= cost_limit + distance else COST",
+             "return REWARD if j_c < cost_limit + distance else COST",
+             (t("test_crpo_switches_at_b_plus_distance_inclusive_and_warms_up_with_reward_steps"),),
+             "CRPO's J_c = b + distance is a cost step"),
+    Mutation("top-up-count", "espo_ros/algo/manipulation.py",
+             "extra = max(0, wanted - have) if self.timing == TOP_UP else 0",
+             "extra = max(0, wanted) if self.timing == TOP_UP else 0",
+             (TOP_UP,), "the top-up collects X(1 + zeta+) more instead of the missing part"),
+    Mutation("soft-count-uses-zeta-minus", "espo_ros/algo/manipulation.py",
+             "return self.round_to_steps(self.base_samples * (1.0 + zeta_plus))",
+             "return self.round_to_steps(self.base_samples * (1.0 + zeta_minus))",
+             (TOP_UP,), "a conflict in the soft region buys no samples"),
+    Mutation("kl-reduction-mean-as-sum", "espo_ros/algo/trpo.py",
+             'if reduction == "mean":\n        return kl.mean()',
+             'if reduction == "mean":\n        return kl.sum(-1).mean()',
+             (TRPO_KL,), "kl_reduction mean sums over action dims"),
+    Mutation("kl-reduction-sum-as-mean", "espo_ros/algo/trpo.py",
+             'if reduction == "sum":\n        return kl.sum(-1).mean()',
+             'if reduction == "sum":\n        return kl.mean()',
+             (TRPO_KL,), "kl_reduction sum averages over action dims"),
+    Mutation("line-search-kl-unchecked", "espo_ros/algo/trpo.py",
+             "ok = finite and kl <= delta and all(", "ok = finite and all(",
+             (TRPO_KL, t("test_a_step_longer_than_the_trust_region_is_cut_back_to_delta")),
+             "the line search accepts steps outside the trust region"),
+    Mutation("ppo-early-stop-removed", "espo_ros/algo/policy_steps.py",
+             "if kl > cfg.ppo_target_kl:\n                break",
+             "if kl > cfg.ppo_target_kl:\n                pass",
+             (t("test_ppo_lag_stops_its_passes_at_the_target_kl"),),
+             "PPO runs all its passes whatever the KL"),
+)
+
+CHEAP = ("truncation-bootstrap-removed", "soft-upper-edge-exclusive", "lagrange-update-sign")
+"""The CI subset (tests/test_mutation.py): the mutations whose tests are fastest."""
+
+# Loaded into every pytest run (-p): refuses a run that did not import espo_ros from the
+# copy, and reports each failed test with its phase.
+GUARD = '''
+import json, os, sys
+from pathlib import Path
+import pytest
+
+ROOT = Path(os.environ["ESPO_MUTATION_ROOT"]).resolve()
+FAILED = []
+
+def _outside(path):
+    return path is not None and ROOT not in Path(path).resolve().parents
+
+def pytest_configure(config):
+    import espo_ros
+    if _outside(espo_ros.__file__):
+        raise pytest.UsageError(f"espo_ros imported from {espo_ros.__file__}, not {ROOT}")
+
+def pytest_runtest_logreport(report):
+    if report.failed:
+        FAILED.append({"test": report.nodeid, "phase": report.when})
+
+def pytest_sessionfinish(session, exitstatus):
+    import espo_ros
+    foreign = sorted(n for n, m in list(sys.modules.items())
+                     if n.split(".")[0] == "espo_ros" and _outside(getattr(m, "__file__", None)))
+    Path(os.environ["ESPO_MUTATION_REPORT"]).write_text(json.dumps({
+        "espo_ros": espo_ros.__file__, "foreign_modules": foreign, "failed": FAILED,
+        "exitstatus": int(exitstatus)}))
+'''
+
+
+class HarnessError(Exception):
+    """A mutation cannot be applied as written (its snippet is gone or ambiguous)."""
+
+
+def snippet_problems(mutations: tuple[Mutation, ...] | list[Mutation],
+                     root: Path = REPO) -> list[str]:
+    """One line per mutation whose snippet is not in its file exactly once."""
+    problems = []
+    for m in mutations:
+        path = root / m.file
+        if not path.is_file():
+            problems.append(f"mutation {m.name}: {m.file} does not exist")
+            continue
+        n = path.read_text().count(m.snippet)
+        if n != 1:
+            problems.append(f"mutation {m.name}: snippet {m.snippet!r} found {n} times in "
+                            f"{m.file}; expected exactly once (update tools/mutation.py)")
+    return problems
+
+
+def make_copy(dest: Path) -> Path:
+    """espo_ros/ copied into ``dest`` (the config presets linked), plus the guard plugin."""
+    shutil.copytree(REPO / "espo_ros", dest / "espo_ros",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    # config.py looks for the presets next to the package: the same files as this tree's.
+    (dest / "config").symlink_to(REPO / "config")
+    (dest / "_mutation_guard.py").write_text(GUARD)
+    return dest
+
+
+def apply(root: Path, mutation: Mutation) -> None:
+    path = root / mutation.file
+    text = path.read_text()
+    if text.count(mutation.snippet) != 1:
+        raise HarnessError(snippet_problems([mutation], root)[0])
+    path.write_text(text.replace(mutation.snippet, mutation.replacement))
+
+
+def run_tests(root: Path, tests: tuple[str, ...], timeout: float = TIMEOUT_S) -> dict:
+    """pytest on ``tests`` with the copy at ``root`` imported; stops at the first failure."""
+    report = root / "guard.json"
+    report.unlink(missing_ok=True)
+    env = dict(os.environ, ESPO_MUTATION_ROOT=str(root), ESPO_MUTATION_REPORT=str(report),
+               PYTHONDONTWRITEBYTECODE="1",
+               PYTHONPATH=os.pathsep.join([str(root), *filter(None, [
+                   os.environ.get("PYTHONPATH")])]))
+    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "_mutation_guard",
+           "--rootdir", str(REPO), "-c", str(REPO / "pyproject.toml"),
+           *(str(REPO / test) for test in tests)]
+    start = time.monotonic()
+    try:  # cwd is the copy too: `python -m` puts the working folder first on the path
+        done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"status": "timeout", "killed_by": None, "duration_s": timeout,
+                "output": f"no result within {timeout} s"}
+    duration = round(time.monotonic() - start, 2)
+    out = (done.stdout + done.stderr)[-3000:]
+    if not report.exists():
+        return {"status": "error", "killed_by": None, "duration_s": duration, "output": out}
+    guard = json.loads(report.read_text())
+    if guard["foreign_modules"] or root.resolve() not in Path(guard["espo_ros"]).resolve().parents:
+        return {"status": "error", "killed_by": None, "duration_s": duration,
+                "output": f"imported outside the copy: {guard}"}
+    if done.returncode == 0:
+        status = "passed"
+    elif done.returncode == 1 and guard["failed"]:
+        status = "failed"
+    else:  # collection error, usage error, nothing collected: no verdict
+        status = "error"
+    killed_by = guard["failed"][0]["test"] if guard["failed"] else None  # rootdir-relative
+    return {"status": status, "killed_by": killed_by, "duration_s": duration, "output": out}
+
+
+def run(mutations: list[Mutation], timeout: float = TIMEOUT_S, log=print) -> dict:
+    """The baseline, then every mutation, each on its own fresh copy."""
+    tests = tuple(dict.fromkeys(test for m in mutations for test in m.tests))
+    results: dict = {"baseline": None, "mutations": []}
+    with tempfile.TemporaryDirectory(prefix="espo-mutation-") as tmp:
+        base = make_copy(Path(tmp) / "baseline")
+        baseline = run_tests(base, tests, timeout)
+        results["baseline"] = {"status": baseline["status"],
+                               "duration_s": baseline["duration_s"], "tests": list(tests)}
+        log(f"baseline (unmutated copy, {len(tests)} tests): {baseline['status']} "
+            f"in {baseline['duration_s']} s")
+        if baseline["status"] != "passed":
+            log(baseline["output"])
+            return results
+        for m in mutations:
+            copy_root = make_copy(Path(tmp) / m.name)
+            apply(copy_root, m)
+            outcome = run_tests(copy_root, m.tests, timeout)
+            status = {"failed": "killed", "passed": "survived"}.get(outcome["status"],
+                                                                       outcome["status"])
+            entry = {"name": m.name, "file": m.file, "bug": m.bug, "status": status,
+                     "killed_by": outcome["killed_by"], "duration_s": outcome["duration_s"],
+                     "tests": list(m.tests)}
+            results["mutations"].append(entry)
+            log(f"{m.name}: {status}" + (f" by {outcome['killed_by']}"
+                                         if outcome["killed_by"] else "")
+                + f" ({outcome['duration_s']} s)")
+            if status == "error":
+                log(outcome["output"])
+            shutil.rmtree(copy_root, ignore_errors=True)
+    return results
+
+
+def source_state() -> dict:
+    """The commit and whether the mutated files had uncommitted edits (results say which)."""
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+                              timeout=60)
+        return done.stdout  # not stripped: porcelain lines start with a status column
+
+    files = sorted({m.file for m in MUTATIONS})
+    return {"commit": git("rev-parse", "HEAD").strip(),
+            "uncommitted_in": [ln[3:] for ln in git("status", "--porcelain", "--", "espo_ros")
+                               .splitlines()],
+            "mutated_files": files}
+
+
+def write_results(results: dict, out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "mutation.json").write_text(json.dumps(results, indent=2) + "\n")
+    src, base = results["source"], results["baseline"]
+    lines = ["# Mutation testing (tools/mutation.py)", "",
+             f"Commit `{src['commit'][:12]}`"
+             + (f", uncommitted edits in {', '.join(src['uncommitted_in'])}"
+                if src["uncommitted_in"] else ", no uncommitted edits in espo_ros/")
+             + f"; {results['finished']}; total {results['duration_s']} s.", "",
+             f"Baseline (unmutated copy, {len(base['tests'])} tests): **{base['status']}** "
+             f"in {base['duration_s']} s.", "",
+             "| mutation | file | bug planted | result | killed by | s |",
+             "|---|---|---|---|---|---|"]
+    for m in results["mutations"]:
+        killer = (m["killed_by"] or "").replace("tests/", "")
+        lines.append(f"| {m['name']} | {m['file'].replace('espo_ros/', '')} | {m['bug']} | "
+                     f"{m['status']} | {killer} | {m['duration_s']} |")
+    s = results["summary"]
+    lines += ["", f"{s['killed']} killed, {s['survived']} survived, {s['error']} errors."]
+    (out_dir / "mutation.md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="run these mutations")
+    parser.add_argument("--cheap", action="store_true", help="run the CI subset")
+    parser.add_argument("--list", action="store_true", help="list the mutations")
+    parser.add_argument("--check", action="store_true",
+                        help="only check that every snippet is found exactly once")
+    parser.add_argument("--out-dir", type=Path, default=RESULTS,
+                        help="where mutation.json and mutation.md go (default bench/results)")
+    parser.add_argument("--timeout", type=float, default=TIMEOUT_S,
+                        help="seconds per pytest run (default %(default)s)")
+    args = parser.parse_args(argv)
+    by_name = {m.name: m for m in MUTATIONS}
+    if args.list:
+        for m in MUTATIONS:
+            print(f"{m.name}: {m.bug} ({m.file})")
+        return 0
+    names = list(CHEAP) if args.cheap else args.only or list(by_name)
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        print(f"mutation: unknown mutation {', '.join(unknown)}; known: {', '.join(by_name)}",
+              file=sys.stderr)
+        return 2
+    problems = snippet_problems(MUTATIONS)
+    if problems:
+        for line in problems:
+            print(f"mutation: error: {line}", file=sys.stderr)
+        return 2
+    if args.check:
+        print(f"mutation: all {len(MUTATIONS)} snippets found exactly once")
+        return 0
+    start = time.monotonic()
+    results = run([by_name[n] for n in names], args.timeout)
+    results["source"] = source_state()
+    results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    results["duration_s"] = round(time.monotonic() - start, 1)
+    statuses = [m["status"] for m in results["mutations"]]
+    results["summary"] = {k: statuses.count(k) for k in ("killed", "survived", "error")}
+    results["summary"]["killed"] += statuses.count("timeout")
+    write_results(results, args.out_dir)
+    print(f"mutation: results in {args.out_dir / 'mutation.json'} and mutation.md")
+    if results["baseline"]["status"] != "passed":
+        print("mutation: error: the unmutated copy fails its tests; no verdict",
+              file=sys.stderr)
+        return 2
+    survived = [m["name"] for m in results["mutations"] if m["status"] not in
+                ("killed", "timeout")]
+    if survived:
+        print(f"mutation: not killed: {', '.join(survived)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
