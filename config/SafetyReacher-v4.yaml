@@ -17,3 +17,7 @@ h_plus: 0
 h_minus: -.inf
 zeta_plus: 0.1
 zeta_minus: -0.3
+# PCPO and CUP: OmniSafe's defaults (the paper gives none of its own; docs/algorithm.md).
+pcpo_search_steps: 200  # OmniSafe pcpo.py: _cpo_search_step(total_steps=200)
+cup_target_kl: 0.01  # OmniSafe CUP.yaml algo_cfgs.target_kl
+cup_lagrange_upper_bound: 2.0  # OmniSafe CUP.yaml lagrange_cfgs.lagrangian_upper_bound

@@ -42,9 +42,9 @@ class AlgoSpec:
     """
 
     cost_rule: str
-    """gradient_manipulation (PCRPO/ESPO), switch (CRPO) or lagrangian."""
+    """gradient_manipulation (PCRPO/ESPO), switch (CRPO), lagrangian, pcpo or cup."""
     policy_step: str
-    """trpo or ppo."""
+    """trpo, ppo or cup (PPO's passes, then CUP's projection stage)."""
     sample_manipulation: bool
     """ESPO's adaptive sample count (off: zeta+ = zeta- = 0)."""
 
@@ -57,6 +57,10 @@ ALGORITHMS: dict[str, AlgoSpec] = {
     "ppo_lag": AlgoSpec("lagrangian", "ppo", False),
     "espo_trpo_lag": AlgoSpec("lagrangian", "trpo", True),
     "espo_crpo": AlgoSpec("switch", "trpo", True),
+    "pcpo": AlgoSpec("pcpo", "trpo", False),
+    "cup": AlgoSpec("cup", "cup", False),
+    "espo_pcpo": AlgoSpec("pcpo", "trpo", True),
+    "espo_cup": AlgoSpec("cup", "cup", True),
 }
 
 
@@ -75,7 +79,7 @@ class TrainConfig:
     task: str = DEFAULT_TASK
     """Safe task name (see `espo envs`)."""
     algo: str = "espo"
-    """espo, pcrpo, crpo, trpo_lag, ppo_lag, espo_trpo_lag or espo_crpo."""
+    """espo, pcrpo, crpo, trpo_lag, ppo_lag, pcpo, cup, or espo_ + crpo, trpo_lag, pcpo, cup."""
     seed: int = 0
     """Seed of the policy, the sampling and env i (env i gets seed + i)."""
     epochs: int = 500
@@ -162,6 +166,16 @@ class TrainConfig:
     """Adam lr of the critics PPO trains inside its passes (OmniSafe PPOLag's critic lr)."""
     ppo_target_kl: float = 0.02
     """PPO stops its passes when the mean KL exceeds this."""
+    projection: str = "euclidean"
+    """Soft-region combination: euclidean (the paper's) or fisher (in the trust-region metric)."""
+    rescale_to_kl: bool = False
+    """Scale the soft region's combined step so that 0.5 d^T F d = target_kl."""
+    pcpo_search_steps: int = 200
+    """PCPO's line-search steps (OmniSafe pcpo.py passes total_steps=200)."""
+    cup_target_kl: float = 0.01
+    """CUP: KL early stop of both of its stages (OmniSafe CUP.yaml target_kl)."""
+    cup_lagrange_upper_bound: float = 2.0
+    """CUP: nu is kept in [0, this] (OmniSafe CUP.yaml lagrangian_upper_bound)."""
     torch_threads: int = 1
     """torch intra-op threads (1 keeps both modes bit-identical and leaves cores to sims)."""
     checkpoint_every: int = 10

@@ -20,6 +20,7 @@ from espo_ros.algo.manipulation import (
 )
 from espo_ros.algo.metrics import Metrics
 from espo_ros.algo.policy_steps import Directions, PolicyStep
+from espo_ros.algo.projection import fisher_combine, scale_to_kl
 from espo_ros.config import TrainConfig
 
 
@@ -81,8 +82,18 @@ class GradientManipulation(CostRule):
         elif mode == COST:
             step.follow(batch, dirs.g_c, {"cost": dirs.cost})
         else:  # soft region: both objectives, PCRPO's combination of the directions
-            direction = combine_directions(dirs.g_r, dirs.g_c, self.cfg.x_r, self.cfg.x_c)
-            step.follow(batch, direction, {"reward": dirs.reward, "cost": dirs.cost})
+            step.follow(batch, self.combined(dirs), {"reward": dirs.reward, "cost": dirs.cost})
+
+    def combined(self, dirs: Directions) -> torch.Tensor:
+        """The soft region's step: the paper's (euclidean) or the F-metric (fisher)
+        combination, optionally scaled to the KL bound (espo_ros/algo/projection.py)."""
+        cfg = self.cfg
+        if cfg.projection == "fisher":
+            direction = fisher_combine(dirs.g_r, dirs.g_c, dirs.reward.gradient, dirs.fvp,
+                                       cfg.x_r, cfg.x_c)
+        else:
+            direction = combine_directions(dirs.g_r, dirs.g_c, cfg.x_r, cfg.x_c)
+        return scale_to_kl(direction, dirs.fvp, cfg.target_kl) if cfg.rescale_to_kl else direction
 
 
 class Switch(GradientManipulation):

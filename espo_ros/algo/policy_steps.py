@@ -16,7 +16,14 @@ from espo_ros.algo.buffer import Batch
 from espo_ros.algo.manipulation import cosine, is_conflict
 from espo_ros.algo.metrics import Metrics
 from espo_ros.algo.networks import GaussianPolicy
-from espo_ros.algo.trpo import fisher_vector_product, flat_grad, line_search, mean_kl, natural_step
+from espo_ros.algo.trpo import (
+    LineSearchResult,
+    fisher_vector_product,
+    flat_grad,
+    line_search,
+    mean_kl,
+    natural_step,
+)
 from espo_ros.config import TrainConfig
 
 Surrogate = Callable[[], torch.Tensor]
@@ -80,9 +87,12 @@ class PolicyStep:
         grad_r = flat_grad(surr_r(), self.policy)
         grad_c = flat_grad(-surr_c(), self.policy)
         g_r, g_c, fvp = self.step_vectors(batch, grad_r, grad_c)
+        # projection: fisher measures the conflict in the trust-region metric, as the sign of
+        # grad_r . g_c (= g_r^T F g_c up to CG error); euclidean (the paper's) as g_r . g_c.
+        sign_of = grad_r if self.cfg.projection == "fisher" else g_r
         return Directions(g_r, g_c, Objective(surr_r, grad_r),
-                          Objective(lambda: -surr_c(), grad_c), is_conflict(g_r, g_c),
-                          cosine(g_r, g_c), fvp)
+                          Objective(lambda: -surr_c(), grad_c), is_conflict(sign_of, g_c),
+                          cosine(sign_of, g_c), fvp)
 
     def step_vectors(self, batch: Batch, grad_r: torch.Tensor, grad_c: torch.Tensor
                      ) -> tuple[torch.Tensor, torch.Tensor,
@@ -142,6 +152,11 @@ class TRPOStep(PolicyStep):
             kl_reduction=cfg.kl_reduction)
         with torch.no_grad():
             loss_pi = -float(next(iter(objectives.values())).value())
+        self.record(result, loss_pi)
+
+    def record(self, result: LineSearchResult, loss_pi: float) -> None:
+        """Reports a step taken by a line search (``follow``'s, or a cost rule's own)."""
+        self.non_finite = False
         self._last = {"Train/KL": result.kl, "Train/StepFraction": result.step_fraction,
                       "Train/LineSearchAccepted": result.accepted, "Loss/Loss_pi": loss_pi}
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 from typing import Generic, TypeVar
 
 from espo_ros.algo.cost_rules import CostRule, GradientManipulation, Lagrangian, Switch
+from espo_ros.algo.cup import CUP, CUPStep
+from espo_ros.algo.pcpo import PCPO
 from espo_ros.algo.policy_steps import PolicyStep, PPOStep, TRPOStep
 
 T = TypeVar("T")
@@ -38,8 +40,11 @@ class Registry(Generic[T]):
 POLICY_STEPS: Registry[PolicyStep] = Registry("policy step")
 POLICY_STEPS.register("trpo", TRPOStep)
 POLICY_STEPS.register("ppo", PPOStep)
+POLICY_STEPS.register("cup", CUPStep)
 
 COST_RULES: Registry[CostRule] = Registry("cost rule")
 COST_RULES.register("gradient_manipulation", GradientManipulation)
 COST_RULES.register("switch", Switch)
 COST_RULES.register("lagrangian", Lagrangian)
+COST_RULES.register("pcpo", PCPO)
+COST_RULES.register("cup", CUP)
