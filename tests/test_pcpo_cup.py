@@ -73,9 +73,10 @@ def test_each_runs_one_update_through_espo_train(algo: str, tmp_path: Path, caps
         assert row["ESPO/Mode"] == "lagrangian"
         assert 0.0 <= float(row["Metrics/LagrangeMultiplier"]) <= 2.0
     # Sample manipulation on exactly for the espo_ variants (zeta- of the preset in force).
-    assert (float(row["ESPO/zeta_minus"]) == -0.4) == spec.sample_manipulation
-    assert int(row["ESPO/SamplesUsed"]) in ((64, 96) if not spec.sample_manipulation
-                                            else (40, 96))
+    manipulated = algo.startswith("espo_")
+    assert spec.sample_manipulation == manipulated
+    assert (float(row["ESPO/zeta_minus"]) == -0.4) == manipulated
+    assert int(row["ESPO/SamplesUsed"]) in ((40, 96) if manipulated else (64,))
 
 
 def test_pcpo_step_after_projection_meets_the_linearised_cost_constraint() -> None:

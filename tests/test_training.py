@@ -36,7 +36,9 @@ def deterministic_part(rows):
     return [{k: v for k, v in row.items() if not k.startswith("Time/")} for row in rows]
 
 
-@pytest.mark.parametrize("algo", list(ALGORITHMS))
+# espo_pcpo and espo_cup are pcpo's and cup's parts with sample manipulation, which espo_crpo
+# and espo_trpo_lag cover here; tests/test_pcpo_cup.py runs them (time budget).
+@pytest.mark.parametrize("algo", [a for a in ALGORITHMS if a not in ("espo_pcpo", "espo_cup")])
 def test_every_algorithm_runs_and_same_seed_gives_identical_metrics(algo: str) -> None:
     _, first = short_run(algo=algo, epochs=2)
     _, second = short_run(algo=algo, epochs=2)
