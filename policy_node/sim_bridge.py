@@ -61,8 +61,10 @@ class Bridge:
 
     def wait_for_policy(self) -> None:
         deadline = time.monotonic() + self.args.timeout
+        # Matched endpoints, not the graph: an action published before the policy node's
+        # writer has matched this reader is lost, and the bridge would wait for it.
         while (self.state_pub.get_subscription_count() == 0
-               or self.node.count_publishers(self.args.action) == 0):
+               or self.action_sub.get_publisher_count() == 0):
             if time.monotonic() > deadline:
                 raise SimTimeoutError(f"no policy node subscribed to {self.args.joint_states} "
                                       f"and publishing {self.args.action} within "
