@@ -383,11 +383,13 @@ def mac_cost(num_envs: int, calls: int = 2000) -> dict:
     import timeit
 
     import numpy as np
+    from rclpy.serialization import serialize_message
 
     from espo_ros.contract import COMMAND_BATCH_TYPE, STEP_BATCH_TYPE
     from espo_ros.envs.vector_env import VectorStep
     from espo_ros.protocol import COMMAND_SIGNED, STEP_SIGNED, Signer
-    from espo_ros.ros.convert import command_msg, step_to_msg
+    from espo_ros.record.metadata import sequence_key
+    from espo_ros.ros.convert import check_answer, check_command, command_msg, step_to_msg
 
     signer, rng = Signer(secrets.token_bytes(32)), np.random.default_rng(0)
     step = VectorStep(observations=rng.normal(size=(num_envs, 11)),
@@ -401,10 +403,28 @@ def mac_cost(num_envs: int, calls: int = 2000) -> dict:
         "verify command": lambda: signer.verify(COMMAND_BATCH_TYPE, command, COMMAND_SIGNED),
         "sign answer": lambda: signer.mac(STEP_BATCH_TYPE, answer, STEP_SIGNED),
         "verify answer": lambda: signer.verify(STEP_BATCH_TYPE, answer, STEP_SIGNED)}
-    us = {name: round(min(timeit.repeat(fn, number=calls, repeat=5)) / calls * 1e6, 1)
-          for name, fn in cases.items()}
+    # Validation without the MAC (the unsigned run does it too): the sim's check of a
+    # command and the learner's of an answer, from the bytes as they take them.
+    spec = {"sim_id": answer.sim_id, "num_envs": num_envs, "obs_dim": 11}
+    unsigned = Signer(None)
+    answer_bytes, command_bytes = serialize_message(answer), serialize_message(command)
+    checks = {
+        "check command": lambda: (sequence_key(COMMAND_BATCH_TYPE, command_bytes),
+                                  check_command(command, 5, num_envs, 3)),
+        "check answer": lambda: (sequence_key(STEP_BATCH_TYPE, answer_bytes),
+                                 check_answer(answer, spec, 77, 5, unsigned))}
+    assert check_answer(answer, spec, 77, 5, signer) is None  # the timed path is the valid one
+    assert check_command(command, 5, num_envs, 3) is None
+
+    def best(fn) -> float:
+        return round(min(timeit.repeat(fn, number=calls, repeat=5)) / calls * 1e6, 1)
+
+    us = {name: best(fn) for name, fn in cases.items()}
+    check_us = {name: best(fn) for name, fn in checks.items()}
     return {"num_envs": num_envs, "us_per_call_best_of_5": us,
-            "us_per_vector_step": round(sum(us.values()), 1)}
+            "us_per_vector_step": round(sum(us.values()), 1),
+            "validation_us_per_call_best_of_5": check_us,
+            "validation_us_per_vector_step": round(sum(check_us.values()), 1)}
 
 
 # ----------------------------------------------------------------------------- sweep
@@ -540,10 +560,18 @@ def write_results(result: dict) -> None:
                   + ", ".join(f"{k} {v} us" for k, v in m["us_per_call_best_of_5"].items())
                   + f"; **{m['us_per_vector_step']} us per vector step** in all (the sim "
                   "and the learner each pay half, on their own cores).", ""]
+        v = m.get("validation_us_per_call_best_of_5")
+        if v:
+            lines += ["Validation without the MAC (session and step read from the bytes, "
+                      "shapes, lengths, finite values; done signed or not): "
+                      + ", ".join(f"{k} {val} us" for k, val in v.items())
+                      + f"; {m['validation_us_per_vector_step']} us per vector step.", ""]
         if o:
             step_us = 1e6 * o["num_envs"] / statistics.median(o["env_steps_per_s"]["unsigned"])
+            both = m["us_per_vector_step"] + m.get("validation_us_per_vector_step", 0)
             lines += [f"Against the median unsigned vector step above ({step_us:.0f} us): "
-                      f"{100 * m['us_per_vector_step'] / step_us:.2f} %.", ""]
+                      f"signing {100 * m['us_per_vector_step'] / step_us:.2f} %, signing and "
+                      f"validation {100 * both / step_us:.2f} %.", ""]
     sw = result.get("sweep")
     if sw:
         w = sw["runs"]
