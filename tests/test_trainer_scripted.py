@@ -192,6 +192,19 @@ def spy_on_follow(trainer: Trainer) -> list[dict]:
     return calls
 
 
+def spy_on_directions(trainer: Trainer) -> list:
+    """Records the Directions (g_r, g_c, their objectives, the Fisher product) of each batch."""
+    seen: list = []
+    directions = trainer.policy_step.directions
+
+    def remember(batch):
+        seen.append(directions(batch))
+        return seen[-1]
+
+    trainer.policy_step.directions = remember
+    return seen
+
+
 def surrogate_value(policy, batch, adv: torch.Tensor) -> float:
     """mean(ratio * adv) computed here, independently of the code under test."""
     with torch.no_grad():
@@ -223,15 +236,7 @@ def test_a_soft_step_with_a_conflict_does_not_raise_the_cost_surrogate() -> None
     # h+ = inf, h- = -inf: every update is in the soft region; reward and cost conflict.
     trainer = linear_trainer(cost_limit=0.0, h_plus=math.inf, h_minus=-math.inf)
     calls = spy_on_follow(trainer)
-    directions = trainer.policy_step.directions
-    seen: list = []
-
-    def remember(batch):
-        dirs = directions(batch)
-        seen.append(dirs)
-        return dirs
-
-    trainer.policy_step.directions = remember
+    seen = spy_on_directions(trainer)
     for _ in range(3):
         row = trainer.train_epoch()
         assert row["ESPO/Mode"] == SOFT and row["ESPO/Conflict"] is True
@@ -239,8 +244,13 @@ def test_a_soft_step_with_a_conflict_does_not_raise_the_cost_surrogate() -> None
         call, dirs = calls[-1], seen[-1]
         d, g_r, g_c = call["direction"], dirs.g_r, dirs.g_c
         assert float(g_r @ g_c) < 0  # a conflict
-        # First order: the combined step improves both objectives along their own step
-        # vectors (PCRPO's projection: each part is orthogonal to the other direction).
+        # PCRPO's projection: each part is orthogonal to the other direction, so d . g_c is
+        # the cost part's alone, x_c (|g_c|^2 - (g_r . g_c)^2 / |g_r|^2) >= 0, and likewise
+        # for g_r: the step improves both along their own step vectors.
+        rr, cc, rc = float(g_r @ g_r), float(g_c @ g_c), float(g_r @ g_c)
+        x_r, x_c = trainer.cfg.x_r, trainer.cfg.x_c
+        assert float(g_c @ d) == pytest.approx(x_c * (cc - rc ** 2 / rr), rel=1e-4)
+        assert float(g_r @ d) == pytest.approx(x_r * (rr - rc ** 2 / cc), rel=1e-4)
         assert float(g_c @ d) >= 0 and float(g_r @ d) >= 0
         batch = call["batch"]
         before = surrogate_value(call["before"], batch, batch.adv_c)
@@ -260,6 +270,17 @@ def test_a_fisher_projected_soft_step_does_not_raise_the_cost_surrogate_to_first
     trainer = linear_trainer(cost_limit=0.0, h_plus=math.inf, h_minus=-math.inf,
                              projection="fisher")
     calls = spy_on_follow(trainer)
+    seen = spy_on_directions(trainer)
+    products: list[tuple[torch.Tensor, torch.Tensor]] = []
+    follow = trainer.policy_step.follow
+
+    def with_products(batch, direction, objectives):  # F g_r, F g_c at the old policy
+        dirs = seen[-1]
+        products.append((dirs.fvp(dirs.g_r).detach(), dirs.fvp(dirs.g_c).detach()))
+        return follow(batch, direction, objectives)
+
+    trainer.policy_step.follow = with_products
+    x_r, x_c = trainer.cfg.x_r, trainer.cfg.x_c
     for _ in range(5):
         row = trainer.train_epoch()
         assert row["ESPO/Mode"] == SOFT and row["ESPO/Conflict"] is True
@@ -267,6 +288,13 @@ def test_a_fisher_projected_soft_step_does_not_raise_the_cost_surrogate_to_first
         assert float(goals["cost"].gradient @ d) > 0
         assert float(goals["reward"].gradient @ d) > 0
         assert row["Train/LineSearchAccepted"] is True
+        # Exactly: each part is F-orthogonal to the other direction, so d's F-product with
+        # g_c is the cost part's alone, x_c (|g_c|_F^2 - (g_r^T F g_c)^2 / |g_r|_F^2), and
+        # symmetrically for g_r (F the damped Fisher matrix the update built).
+        dirs, (fg_r, fg_c) = seen[-1], products[-1]
+        rr, cc, rc = float(dirs.g_r @ fg_r), float(dirs.g_c @ fg_c), float(dirs.g_r @ fg_c)
+        assert float(d @ fg_c) == pytest.approx(x_c * (cc - rc ** 2 / rr), rel=1e-3)
+        assert float(d @ fg_r) == pytest.approx(x_r * (rr - rc ** 2 / cc), rel=1e-3)
 
 
 def test_a_step_longer_than_the_trust_region_is_cut_back_to_delta() -> None:
@@ -281,6 +309,28 @@ def test_a_step_longer_than_the_trust_region_is_cut_back_to_delta() -> None:
     kl = policy_kl(old, trainer.policy, batch.obs, "mean")
     assert result["Train/LineSearchAccepted"] is True and result["Train/StepFraction"] < 0.5
     assert 0.3 * 0.01 < kl <= 0.01 * (1 + 1e-4)
+
+
+def test_a_pcpo_step_under_violation_is_projected_and_lowers_the_cost_surrogate() -> None:
+    # b = 0 < J_c: the linearised constraint is active, the reward step is projected, and
+    # the CPO line search allows no rise of mean(ratio * A_c) (A_c centred, as OmniSafe).
+    trainer = linear_trainer(algo="pcpo", cost_limit=0.0)
+    seen: list[tuple] = []
+    update = trainer.cost_rule.update
+
+    def spy(step, batch, mode, dirs, j_c):
+        seen.append((batch, copy.deepcopy(trainer.policy)))
+        return update(step, batch, mode, dirs, j_c)
+
+    trainer.cost_rule.update = spy
+    for _ in range(2):
+        row = trainer.train_epoch()
+        assert row["ESPO/Mode"] == "projection" and row["Train/LineSearchAccepted"] is True
+        batch, old = seen[-1]
+        before = surrogate_value(old, batch, batch.adv_c_centred)
+        after = surrogate_value(trainer.policy, batch, batch.adv_c_centred)
+        assert after < before - 1e-4, (before, after)
+        assert row["Train/KL"] <= trainer.cfg.target_kl
 
 
 def test_lambda_rises_while_jc_is_above_the_limit_and_never_goes_below_zero() -> None:

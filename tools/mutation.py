@@ -11,7 +11,7 @@ exactly once stops the harness before anything runs: a refactor cannot silently 
 mutation into a no-op.
 
   tools/mutation.py                 # all; writes bench/results/mutation.json and .md
-  tools/mutation.py --only NAME...  # some (names: --list)
+  tools/mutation.py --only NAME...  # some (names: --list); --out-dir DIR to keep results
   tools/mutation.py --check         # only that every snippet is found exactly once
 
 Exit status: 0 all killed, 1 a mutation survived or a run failed to run, 2 a snippet is
@@ -87,6 +87,15 @@ MUTATIONS: tuple[Mutation, ...] = (
              "r_part = g_r - (dot / (g_c @ g_c)) * g_c",
              "r_part = g_r + (dot / (g_c @ g_c)) * g_c",
              (SOFT,), "the reward part is pushed along -g_c instead of projected"),
+    Mutation("fisher-projection-sign", "espo_ros/algo/projection.py",
+             "return v - ((v @ fu) / (onto_normal_of @ fu)) * onto_normal_of",
+             "return v + ((v @ fu) / (onto_normal_of @ fu)) * onto_normal_of",
+             (t("test_a_fisher_projected_soft_step_does_not_raise_the_cost_surrogate_to_first_"
+                "order"),), "projection: fisher adds the F-component instead of removing it"),
+    Mutation("pcpo-projection-sign", "espo_ros/algo/projection.py",
+             "return PCPOStep(alpha * x - coef * p,", "return PCPOStep(alpha * x + coef * p,",
+             (t("test_a_pcpo_step_under_violation_is_projected_and_lowers_the_cost_surrogate"),),
+             "PCPO moves towards the cost gradient instead of away from it"),
     Mutation("conflict-sign", "espo_ros/algo/manipulation.py",
              "return bool(g_r @ g_c < 0)", "return bool(g_r @ g_c > 0)",
              (SOFT, TOP_UP), "conflict read as an angle below 90 degrees"),
@@ -313,8 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="list the mutations")
     parser.add_argument("--check", action="store_true",
                         help="only check that every snippet is found exactly once")
-    parser.add_argument("--out-dir", type=Path, default=RESULTS,
-                        help="where mutation.json and mutation.md go (default bench/results)")
+    parser.add_argument("--out-dir", type=Path,
+                        help="where mutation.json and mutation.md go (default: bench/results "
+                             "for a run of all mutations; a subset writes only where told)")
     parser.add_argument("--timeout", type=float, default=TIMEOUT_S,
                         help="seconds per pytest run (default %(default)s)")
     args = parser.parse_args(argv)
@@ -345,8 +355,11 @@ def main(argv: list[str] | None = None) -> int:
     statuses = [m["status"] for m in results["mutations"]]
     results["summary"] = {k: statuses.count(k) for k in ("killed", "survived", "error")}
     results["summary"]["killed"] += statuses.count("timeout")
-    write_results(results, args.out_dir)
-    print(f"mutation: results in {args.out_dir / 'mutation.json'} and mutation.md")
+    # A subset never overwrites the full results in bench/results unless asked to.
+    out_dir = args.out_dir or (RESULTS if len(names) == len(MUTATIONS) else None)
+    if out_dir is not None:
+        write_results(results, out_dir)
+        print(f"mutation: results in {out_dir / 'mutation.json'} and mutation.md")
     if results["baseline"]["status"] != "passed":
         print("mutation: error: the unmutated copy fails its tests; no verdict",
               file=sys.stderr)
