@@ -1,4 +1,10 @@
-"""The repository is a real ROS 2 workspace: both packages parse and build with colcon."""
+"""The repository is a real ROS 2 workspace: both packages parse and build with colcon.
+
+`make setup` (which `make test` runs first) builds espo_msgs with colcon into the venv's
+prefix; the test here builds espo_ros with colcon against that underlay, as a user's
+workspace on top of an installed espo_msgs would (a second rosidl build of the messages
+cost ~2 minutes of the suite and proved nothing setup had not).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ from catkin_pkg.package import parse_package
 
 REPO = Path(__file__).resolve().parent.parent
 
-pytestmark = pytest.mark.slow  # a colcon build of both packages
+pytestmark = pytest.mark.slow  # a colcon build
 
 
 def test_package_manifests_are_valid_format_3() -> None:
@@ -26,23 +32,31 @@ def test_package_manifests_are_valid_format_3() -> None:
     assert "rosidl_interface_packages" in {g.name for g in msgs.member_of_groups}
 
 
-def test_colcon_builds_both_packages_into_a_ros_install_layout(tmp_path: Path) -> None:
+def test_colcon_builds_espo_ros_on_the_installed_messages(tmp_path: Path) -> None:
     venv = Path(sys.prefix)
     env = dict(os.environ, PATH=f"{venv / 'bin'}:{os.environ['PATH']}",
                AMENT_PREFIX_PATH=str(venv), CMAKE_PREFIX_PATH=str(venv),
                COLCON_HOME=str(tmp_path / "home"))
+    # Both packages are found in the workspace; espo_msgs comes from the underlay (the
+    # venv, where setup's colcon build installed it).
+    listed = subprocess.run([str(venv / "bin" / "colcon"), "list", "--names-only",
+                             "--base-paths", ".", "msg_schemas"], cwd=REPO, env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert sorted(listed.stdout.split()) == ["espo_msgs", "espo_ros"], listed.stderr
     cmd = [str(venv / "bin" / "colcon"), "--log-base", str(tmp_path / "log"), "build",
-           "--base-paths", ".", "msg_schemas", "--build-base", str(tmp_path / "build"),
-           "--install-base", str(tmp_path / "install"),
-           "--event-handlers", "console_direct-", "status-",
-           "--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"]
+           "--base-paths", ".", "msg_schemas", "--packages-select", "espo_ros",
+           "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install"),
+           "--event-handlers", "console_direct-", "status-"]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "2 packages finished" in done.stdout
+    assert "1 package finished" in done.stdout
     install = tmp_path / "install"
-    for exe in ("sim_node", "learner_node", "recorder_node"):
+    for exe in ("sim_node", "learner_node", "recorder_node", "policy_node"):
         assert (install / "espo_ros" / "lib" / "espo_ros" / exe).exists()
     assert (install / "espo_ros" / "share" / "espo_ros" / "launch" / "train.launch.py").exists()
     assert (install / "espo_ros" / "share" / "ament_index" / "resource_index" / "packages"
             / "espo_ros").exists()
-    assert (install / "espo_msgs" / "share" / "espo_msgs" / "msg" / "StepBatch.msg").exists()
+    # setup's colcon build of the messages: an ament package in the venv's prefix
+    assert (venv / "share" / "espo_msgs" / "msg" / "StepBatch.msg").exists()
+    assert (venv / "share" / "ament_index" / "resource_index" / "rosidl_interfaces"
+            / "espo_msgs").exists()
