@@ -87,23 +87,31 @@ def test_nodes_train_with_one_stats_message_per_update(procs, ros_node, tmp_path
     assert len(read_progress(tmp_path / "progress.csv")) == 5
 
 
-def run_espo_train(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs", "3",
-           "--steps-per-epoch", "800", "--num-envs", "4", "--set", "critic_iters=2",
-           "--out", str(out), *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+def espo_train_cmd(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs", "3",
+            "--steps-per-epoch", "800", "--num-envs", "4", "--set", "critic_iters=2",
+            "--out", str(out), *extra]
 
 
-@pytest.mark.parametrize("sim_nodes", [1, 2])
-def test_ros_mode_equals_inprocess(tmp_path: Path, sim_nodes: int) -> None:
-    ros = run_espo_train(tmp_path / "ros", "--sim-nodes", str(sim_nodes))
-    assert ros.returncode == 0, ros.stdout + ros.stderr
-    assert "epoch    3/3" in ros.stdout
-    local = run_espo_train(tmp_path / "local", "--inprocess")
-    assert local.returncode == 0, local.stderr
-    # Lockstep and seeded envs make the transport exact: identical metrics, bit for bit.
-    assert read_progress(tmp_path / "ros" / "progress.csv") == \
-        read_progress(tmp_path / "local" / "progress.csv")
+def test_ros_mode_equals_inprocess_with_one_and_two_sims(tmp_path: Path) -> None:
+    # The three runs at once (`espo train` picks a free domain for each ROS run): the
+    # metrics cannot depend on timing, and the suite waits for one run, not three.
+    runs = {name: subprocess.Popen(espo_train_cmd(tmp_path / name, *extra),
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for name, extra in (("ros1", ("--sim-nodes", "1")), ("ros2", ("--sim-nodes", "2")),
+                                ("local", ("--inprocess",)))}
+    try:
+        outputs = {name: run.communicate(timeout=300) for name, run in runs.items()}
+    finally:
+        for run in runs.values():
+            run.kill()
+    for name, run in runs.items():
+        assert run.returncode == 0, (name, *outputs[name])
+    local = read_progress(tmp_path / "local" / "progress.csv")
+    for name in ("ros1", "ros2"):
+        assert "epoch    3/3" in outputs[name][0]
+        # Lockstep and seeded envs make the transport exact: identical metrics, bit for bit.
+        assert read_progress(tmp_path / name / "progress.csv") == local, name
 
 
 def call_reset(node, ns: str, seed: int, session: int):
