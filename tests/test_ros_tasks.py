@@ -19,11 +19,18 @@ def progress_rows(path: Path) -> list[dict[str, str]]:
                 for row in csv.DictReader(f)]
 
 
+# One algorithm per task, so each of the one trainer's settings also runs over ROS once
+# (the baselines PCPO and CUP and their ESPO variants among them), at no extra cost.
+ALGO_OF_TASK = dict(zip(TASKS, ["espo", "pcpo", "cup", "espo_pcpo", "espo_cup", "ppo_lag",
+                                "trpo_lag", "crpo", "pcrpo"], strict=True))
+
+
 def inprocess(out: Path, task: str) -> list[dict[str, str]]:
     """The same update in one process: the CLI, in this test's interpreter."""
     from espo_ros.cli import main
 
-    assert main(["train", "--inprocess", "--no-record", "--task", task, "--epochs", "1",
+    assert main(["train", "--inprocess", "--no-record", "--task", task,
+                 "--algo", ALGO_OF_TASK[task], "--epochs", "1",
                  "--steps-per-epoch", "200", "--num-envs", "2", "--set", "critic_iters=1",
                  "--out", str(out)]) == 0
     return progress_rows(out / "progress.csv")
@@ -32,18 +39,20 @@ def inprocess(out: Path, task: str) -> list[dict[str, str]]:
 @pytest.mark.slow
 def test_every_task_trains_over_ros_with_the_inprocess_metrics(procs, tmp_path: Path):
     """All 9 tasks at once, each a sim and a learner in its own namespace (one update of
-    2 envs x 100 steps: enough to cross DDS both ways and finish the update); the learners
-    take task and num_envs from their sims."""
+    2 envs x 100 steps: enough to cross DDS both ways and finish the update), each with
+    another algorithm; the learners take task and num_envs from their sims."""
     learners = {}
     for k, task in enumerate(TASKS):
         sim(procs, f"/t_task{k}", task, 2)
         learners[task] = procs([
             node_executable("learner_node"), "--ros-args", "-r", f"__ns:=/t_task{k}",
-            "-p", f"run_dir:={tmp_path / 'ros' / task}", "-p", "epochs:=1",
+            "-p", f"run_dir:={tmp_path / 'ros' / task}", "-p", f"algo:={ALGO_OF_TASK[task]}",
+            "-p", "epochs:=1",
             "-p", "steps_per_epoch:=200", "-p", "critic_iters:=1",
             "-p", "connect_timeout:=120.0"])
     for task, node in learners.items():
         assert node.wait(timeout=300) == 0, f"{task}: {node.output}"
+        assert f"training {ALGO_OF_TASK[task]} on {task} with 2 envs" in node.output
     differ = [task for task in TASKS
               if progress_rows(tmp_path / "ros" / task / "progress.csv")
               != inprocess(tmp_path / "local" / task, task)]
