@@ -347,9 +347,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         print(f"mutation: all {len(MUTATIONS)} snippets found exactly once")
         return 0
-    start = time.monotonic()
+    start, source = time.monotonic(), source_state()  # the tree the copies are taken from
     results = run([by_name[n] for n in names], args.timeout)
-    results["source"] = source_state()
+    results["source"] = source
     results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     results["duration_s"] = round(time.monotonic() - start, 1)
     statuses = [m["status"] for m in results["mutations"]]
