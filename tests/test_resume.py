@@ -71,16 +71,26 @@ def reference(tmp_path_factory) -> Path:
     return folder
 
 
-@pytest.mark.slow  # three `espo train` processes, one stopped by SIGINT
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_stopped_and_resumed_run_equals_a_run_that_never_stopped(tmp_path: Path,
-                                                                 sig: int) -> None:
-    n = 2
-    whole, cut = tmp_path / "whole", tmp_path / "cut"
-    done = subprocess.run([*ESPO, "--epochs", str(2 * n), *CLI_SMALL, "--out", str(whole)],
-                          capture_output=True, text=True, timeout=180)
-    assert done.returncode == 0, done.stderr
+N_STOP = 2
+"""The CLI runs below stop after update N_STOP of 2 N_STOP and resume."""
 
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory) -> Path:
+    """`espo train` of 2 N_STOP updates that never stopped (one for both signals)."""
+    folder = tmp_path_factory.mktemp("whole") / "run"
+    done = subprocess.run([*ESPO, "--epochs", str(2 * N_STOP), *CLI_SMALL, "--out",
+                           str(folder)], capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    return folder
+
+
+@pytest.mark.slow  # `espo train` stopped by a signal, then resumed
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_stopped_and_resumed_run_equals_a_run_that_never_stopped(tmp_path: Path, whole: Path,
+                                                                 sig: int) -> None:
+    n = N_STOP
+    cut = tmp_path / "cut"
     proc = subprocess.Popen([*ESPO, "--epochs", str(2 * n), *CLI_SMALL, "--out", str(cut)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
