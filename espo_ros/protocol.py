@@ -40,7 +40,7 @@ STEP_SIGNED = ("session_id", "sim_id", "header.stamp.sec", "header.stamp.nanosec
                "step_index", "num_envs", "obs_dim", "observations", "rewards", "costs",
                "terminated", "truncated", "final_env_ids", "final_observations",
                "clipped_actions")
-RESET_REQUEST_SIGNED = ("session_id", "learner_id", "seed")
+RESET_REQUEST_SIGNED = ("session_id", "learner_id", "seed", "release")
 RESET_RESPONSE_SIGNED = ("session_id", "success", "message", "next_step_index",
                          "observations")
 
@@ -162,7 +162,7 @@ class Lease:
     A reset opens (or renews) a session. While the lease is alive, that is while its
     session's last valid message is under ``timeout_ns`` old, a reset for another session is
     refused, so a second learner cannot take a running sim over; a session once replaced
-    never comes back (an old reset replayed opens nothing).
+    or released never comes back (an old reset replayed opens nothing).
     """
 
     def __init__(self, timeout_ns: int):
@@ -189,6 +189,17 @@ class Lease:
         if session != self.session and self.session != NO_SESSION:
             self.ended.add(self.session)
         self.session, self.learner_id, self.last_ns = session, learner_id, now_ns
+        return None
+
+    def release(self, session: int) -> str | None:
+        """Ends the lease of ``session`` now (its learner closed): it never comes back, and
+        another session may open one at once. The reason for a refusal, else None."""
+        if session in self.ended:
+            return f"cannot release: session {session:016x} has already ended"
+        if session == NO_SESSION or session != self.session:
+            return f"cannot release: {self.refusal(session)}"
+        self.ended.add(session)
+        self.session, self.learner_id, self.last_ns = NO_SESSION, "", 0
         return None
 
     def refusal(self, session: int) -> str:

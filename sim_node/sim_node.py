@@ -46,6 +46,7 @@ from espo_ros.envs.tasks import TASKS, task_spec
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.protocol import (
     COMMAND_SIGNED,
+    NO_SESSION,
     RESET_REQUEST_SIGNED,
     RESET_RESPONSE_SIGNED,
     Lease,
@@ -167,7 +168,7 @@ class SimNode(Node):
         # Cheapest checks first: a flood of foreign commands costs an offset read each.
         try:
             session, index = sequence_key(COMMAND_BATCH_TYPE, data)
-            if session != self.lease.session:
+            if session != self.lease.session or session == NO_SESSION:  # 0: not leased
                 self.reject(self.lease.refusal(session), index)
                 return
             msg = deserialize_message(data, CommandBatch)
@@ -211,6 +212,8 @@ class SimNode(Node):
     def reset_refusal(self, request: Reset.Request) -> str | None:
         if not self.signer.verify(RESET_TYPE + "_Request", request, RESET_REQUEST_SIGNED):
             return "bad MAC: the reset is not signed with this run's key (key_file)"
+        if request.release:  # the session id travels in the clear: the MAC guards this
+            return self.lease.release(request.session_id)
         top = SEED_MAX - self.params.env_index_offset - self.env.num_envs
         if not 0 <= request.seed <= top:
             return (f"seed {request.seed} is invalid: expected 0 <= seed <= {top} (env i "
@@ -223,9 +226,15 @@ class SimNode(Node):
         response.next_step_index = self.next_step
         refusal = self.reset_refusal(request)
         if refusal is not None:
-            self.reject(refusal, self.next_step, what="reset")
+            self.reject(refusal, self.next_step, what="release" if request.release else "reset")
             response.success = False
             response.message = refusal
+        elif request.release:
+            self.last_answer = None  # the session's re-sent commands are refused, not answered
+            response.success = True
+            response.message = (f"released session {request.session_id:016x} of "
+                                f"{request.learner_id or 'a learner'}; the envs are not reset")
+            self.get_logger().info(response.message)
         else:
             obs = self.env.reset(int(request.seed))
             self.last_seed = int(request.seed)

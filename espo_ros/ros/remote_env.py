@@ -66,6 +66,7 @@ class RemoteVectorEnv:
         self.rejected: Counter[str] = Counter()  # by reason, without the numbers in it
         self.earlier = 0  # answers to earlier steps: repeats of re-sent commands, or stale
         self.resent = 0
+        self.leased: set[str] = set()  # namespaces whose sim a reset leased to this session
         self.report_limit = RateLimit(per_second=10)
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.cond = threading.Condition()
@@ -155,12 +156,12 @@ class RemoteVectorEnv:
                 "each run its own namespace or ROS domain (espo train picks a free domain "
                 "unless ROS_DOMAIN_ID is set)")
 
-    def _reset_request(self, seed: int) -> Reset.Request:
+    def _reset_request(self, seed: int, release: bool = False) -> Reset.Request:
         request = Reset.Request(seed=int(seed), session_id=self.session_id,
-                                learner_id=self.learner_id)
+                                learner_id=self.learner_id, release=release)
         request.mac = self.signer.sign(RESET_TYPE + "_Request", {
             "session_id": self.session_id, "learner_id": self.learner_id,
-            "seed": int(seed)}, RESET_REQUEST_SIGNED)["mac"]
+            "seed": int(seed), "release": release}, RESET_REQUEST_SIGNED)["mac"]
         return request
 
     def _checked_reset(self, link: SimLink, result: Reset.Response) -> Reset.Response:
@@ -208,6 +209,7 @@ class RemoteVectorEnv:
                 time.sleep(0.5)
                 calls[id(link)] = link.reset_client.call_async(self._reset_request(seed))
             result = self._checked_reset(link, result)
+            self.leased.add(link.namespace)
             link.next_step = int(result.next_step_index)
             link.command = None
             with self.cond:
@@ -306,5 +308,36 @@ class RemoteVectorEnv:
     def rejection_summary(self) -> str:
         return ", ".join(f"{reason}: {count}" for reason, count in self.rejected.most_common())
 
-    def close(self) -> None:
-        self.taker.close()
+    def close(self, release_timeout: float = 2.0) -> None:
+        """Ends this session's lease with every sim it holds (so another session may reset
+        them at once, not after their lease_timeout) and frees the wait set. Best effort: at
+        most ``release_timeout`` in all, never raising; a sim that is gone is fine."""
+        try:
+            self._release(release_timeout)
+        except Exception as err:  # noqa: BLE001 - closing goes on (a shut-down context)
+            self.node.get_logger().warn(f"could not release the sims' leases: {err}")
+        finally:
+            self.taker.close()
+
+    def _release(self, timeout: float) -> None:
+        calls = {link.namespace: link.reset_client.call_async(self._reset_request(0, True))
+                 for link in self.links
+                 if link.namespace in self.leased and link.reset_client.service_is_ready()}
+        self.leased.clear()  # released or not, this session is over
+        deadline = time.monotonic() + timeout
+        while (not all(f.done() for f in calls.values())
+               and time.monotonic() < deadline):
+            time.sleep(0.005)
+        for link in self.links:
+            future = calls.get(link.namespace)
+            if future is None:
+                continue
+            if not future.done():
+                link.reset_client.remove_pending_request(future)
+                continue
+            result = future.result()
+            signed = self.signer.verify(RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED)
+            if not (signed and result.success):
+                why = result.message if signed else "its answer is not signed with this key"
+                self.node.get_logger().warn(f"sim {link.namespace} did not release session "
+                                            f"{self.session_id:016x}: {why}")
