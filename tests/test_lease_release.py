@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import Proc, node_executable
 
-from espo_ros.protocol import write_key_file
+from espo_ros.protocol import NO_SESSION, write_key_file
 
 pytestmark = pytest.mark.ros
 
@@ -175,13 +175,15 @@ def test_a_released_session_never_steps_or_resets_again(sims, ros_node, key) -> 
         while pub.get_subscription_count() == 0:
             assert time.monotonic() < deadline, "the sim never subscribed to its commands"
             time.sleep(0.01)
-        command = command_msg(np.zeros((2, gone.act_dim)), next_step,
-                              ros_node.get_clock().now().nanoseconds, session, signer)
-        for _ in range(3):
-            pub.publish(command)
-            time.sleep(0.1)
-        sims[ENDED].wait_for(f"rejected command for step {next_step}: session "
-                             f"{session:016x} is not open", timeout=5)
+        # (nor does one of session 0, which the unleased sim's session equals)
+        for sender in (session, NO_SESSION):
+            command = command_msg(np.zeros((2, gone.act_dim)), next_step,
+                                  ros_node.get_clock().now().nanoseconds, sender, signer)
+            for _ in range(3):
+                pub.publish(command)
+                time.sleep(0.1)
+            sims[ENDED].wait_for(f"rejected command for step {next_step}: session "
+                                 f"{sender:016x} is not open", timeout=5)
     finally:
         ros_node.destroy_publisher(pub)
     after = remote(ros_node, ENDED, key)
