@@ -21,10 +21,10 @@ VEC, ONE = "/gym_vec", "/gym_one"
 
 @pytest.fixture(scope="module")
 def sims():
-    """Two sims for the whole module, started at once: 4 envs and 1 env. A short lease, so
-    the next test's session opens ~1 s after the last one's close (leases lapse; see docs)."""
+    """Two sims for the whole module, started at once: 4 envs and 1 env. The default 10 s
+    lease: each env's close() releases it, so the next test's session opens at once."""
     started = [Proc([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
-                     "-p", f"task:={TASK}", "-p", f"num_envs:={n}", "-p", "lease_timeout:=1",
+                     "-p", f"task:={TASK}", "-p", f"num_envs:={n}",
                      "-p", "publish_clock:=false"])
                for ns, n in ((VEC, 4), (ONE, 1))]
     try:
