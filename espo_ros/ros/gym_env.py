@@ -131,8 +131,8 @@ class SimClient:
         return self.remote.step(actions.reshape(self.remote.num_envs, -1))
 
     def close(self) -> None:
-        """Stops commanding the sims: their lease to this session lapses after their
-        lease_timeout (the protocol has no message that ends a lease)."""
+        """Stops commanding the sims and ends this session's lease on each (a signed
+        release, RemoteVectorEnv.close): another env or learner may reset them at once."""
         if self.remote is not None:
             self.remote.close()
             self.remote = None
