@@ -166,3 +166,17 @@ def test_a_lease_keeps_other_learners_out_until_it_lapses() -> None:
     assert lease.open(6, "/other", 19_000) is None  # lapsed: the new learner takes over
     assert "0000000000000006" in lease.refusal(5)
     assert "has ended" in lease.open(5, "/espo/learner_node", 40_000)  # never comes back
+
+
+def test_only_the_holder_releases_a_lease_and_a_released_session_never_returns() -> None:
+    lease = Lease(timeout_ns=10**12)  # no lapse within the test: only a release frees it
+    assert "not open" in lease.release(5)  # nothing leased
+    assert lease.open(5, "/espo/learner_node", 0) is None
+    assert "leased to session 0000000000000005" in lease.release(6)  # not the holder
+    assert "cannot release" in lease.release(0)
+    assert lease.session == 5
+    assert lease.release(5) is None
+    assert lease.session == 0 and "not open" in lease.refusal(5)
+    assert lease.open(6, "/other", 1) is None  # at once, long before any lapse
+    assert "already ended" in lease.release(5)
+    assert "has ended" in lease.open(5, "/espo/learner_node", 2)
