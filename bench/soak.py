@@ -174,6 +174,19 @@ def achieved_rate(text: str) -> float | None:
     return round(int(found[-1][0]) / 2 / float(found[-1][1]), 1)
 
 
+PLAUSIBLE_STEP_REWARD = 10.0
+"""A Hopper step earns its healthy reward 1 plus its forward speed, a few units at most: an
+episode whose mean reward per step is above this had forged rewards (1000 a step) in it.
+(EpRet alone is no sign: a trained Hopper earns over 1000 an episode legitimately.)"""
+
+
+def reward_per_step(rows: list[dict[str, str]]) -> dict:
+    per_step = [float(r["Metrics/EpRet"]) / float(r["Metrics/EpLen"]) for r in rows
+                if float(r["Metrics/EpLen"]) > 0]
+    return {"forged_reward_rows": sum(v > PLAUSIBLE_STEP_REWARD for v in per_step),
+            "max_reward_per_step": round(max(per_step), 3) if per_step else None}
+
+
 def number(pattern: str, text: str) -> int | None:
     found = re.findall(pattern, text)
     return int(found[-1]) if found else None
@@ -255,7 +268,7 @@ def soak(work: Path, transitions: int, num_envs: int, flood_rate: float,
         "learner_resent": number(r"commands sent again: (\d+)", learner_text),
         "learner_summary": next((line for line in learner_text.splitlines()
                                  if "answers rejected" in line), ""),
-        "forged_reward_rows": sum(float(r["Metrics/EpRet"]) >= FORGED_REWARD for r in rows),
+        **reward_per_step(rows),
         "recorder_messages": number(r"failed .*? after (\d+) messages", recorder.text()),
         **counts,
     }
@@ -534,8 +547,9 @@ def write_results(result: dict) -> None:
             f"{s['learner_resent']} / {s['sim_answered_again']} |",
             f"| own answers in the record with the rogue's reward {FORGED_REWARD:g} | "
             f"{s['record_own_answers_with_forged_reward']} |",
-            f"| progress.csv rows with EpRet >= {FORGED_REWARD:g} | "
-            f"{s['forged_reward_rows']} |", "",
+            f"| progress.csv rows whose mean reward per step EpRet / EpLen is above "
+            f"{PLAUSIBLE_STEP_REWARD:g} (the rogue's is {FORGED_REWARD:g}); the highest | "
+            f"{s['forged_reward_rows']}; {s.get('max_reward_per_step')} |", "",
             f"Learner: `{s['learner_summary'].split(']: ')[-1]}`", "",
             f"Recorder: `{s['recorder_error'].strip()}`", "",
             f"espo recover: `{s['recover_output'].strip()}`", ""]
