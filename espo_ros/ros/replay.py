@@ -117,7 +117,12 @@ def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
                         pause = due - time.monotonic()
                         if pause > 0:
                             time.sleep(pause)
-                    pubs[channel.id].publish(bytes(message.data))
+                    try:
+                        pubs[channel.id].publish(bytes(message.data))
+                    except Exception:  # noqa: BLE001 - below: a stop, or a real error
+                        if rclpy.ok():
+                            raise
+                        raise KeyboardInterrupt from None  # a signal shut the context down
                     published += 1
             if not loop:
                 break
