@@ -71,7 +71,7 @@ def reference(tmp_path_factory) -> Path:
     return folder
 
 
-N_STOP = 2
+N_STOP = 3
 """The CLI runs below stop after update N_STOP of 2 N_STOP and resume."""
 
 
@@ -97,7 +97,7 @@ def test_stopped_and_resumed_run_equals_a_run_that_never_stopped(tmp_path: Path,
         deadline = time.monotonic() + 120
         for line in proc.stdout:  # ends when the process closes stdout
             if line.startswith(f"epoch {n:4d}/{2 * n}"):
-                proc.send_signal(sig)  # lands in update n+1 (about 1 s long) or just before
+                proc.send_signal(sig)  # lands in update n+1 or just before (n more remain)
                 break
             assert time.monotonic() < deadline, "no progress line of update N in time"
         _, err = proc.communicate(timeout=60)
