@@ -11,6 +11,7 @@ import os
 import re
 import resource
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -211,7 +212,11 @@ def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs
     learner = procs([node_executable("learner_node"), *learner_args])
     learner.wait_for("epoch    2/50", timeout=120)
     learner.popen.send_signal(signal.SIGINT)  # what ros2 run / ros2 launch send
-    assert learner.wait(timeout=30) == EXIT_OK, learner.output
+    try:
+        code = learner.wait(timeout=30)
+    except subprocess.TimeoutExpired:  # once in a suite run: keep what it said for a diagnosis
+        pytest.fail("the learner still runs 30 s after SIGINT:\n" + learner.output[-4000:])
+    assert code == EXIT_OK, learner.output
     assert "Traceback" not in learner.output
     # Ctrl-C held down: SIGINTs and SIGTERMs until the recorder is gone; the file is whole.
     deadline = time.monotonic() + 20
