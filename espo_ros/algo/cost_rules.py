@@ -125,13 +125,16 @@ class Lagrangian(CostRule):
         if mode == REWARD:  # warm-up: the reward alone, lam kept at its initial value
             step.ascend(batch, batch.adv_r, dirs)
             return
-        # Adam on -lam (J_c - b), then lam >= 0, before each policy step.
+        self.step_multiplier(j_c)
+        step.ascend(batch, self.advantage(batch), dirs)
+
+    def step_multiplier(self, j_c: float, upper: float | None = None) -> None:
+        """Adam on -lam (J_c - b), then lam in [0, upper], before each policy step."""
         self.opt.zero_grad()
         (-self.lagrange * (j_c - self.cfg.cost_limit)).backward()
         self.opt.step()
         with torch.no_grad():
-            self.lagrange.clamp_(min=0.0)
-        step.ascend(batch, self.advantage(batch), dirs)
+            self.lagrange.clamp_(min=0.0, max=upper)
 
     def advantage(self, batch: Batch) -> torch.Tensor:
         """(A_r - lam A_c) / (1 + lam) with A_r standardised and A_c only centred, as

@@ -106,11 +106,7 @@ class CUP(Lagrangian):
         if mode == REWARD:  # warm-up: the reward alone, nu kept at its initial value
             step.ascend(batch, batch.adv_r, dirs)
             return
-        self.opt.zero_grad()
-        (-self.lagrange * (j_c - self.cfg.cost_limit)).backward()
-        self.opt.step()
-        with torch.no_grad():
-            self.lagrange.clamp_(0.0, self.cfg.cup_lagrange_upper_bound)
+        self.step_multiplier(j_c, upper=self.cfg.cup_lagrange_upper_bound)
         step.ascend(batch, batch.adv_r, dirs)
         if step.non_finite:
             return
