@@ -105,3 +105,14 @@ def ros_node():
     executor.shutdown(timeout_sec=2)
     node.destroy_node()
     rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One intra-op thread, as the run layer sets it (torch_threads): fast on a busy box."""
+    import torch  # here: most tests of the suite never need torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -23,14 +23,8 @@ from espo_ros.config import ConfigError, build_config
 from espo_ros.envs.tasks import EPISODE_STEPS, FIXED_LENGTH_TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread, as the run layer sets it (torch_threads): fast on a busy box."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# One intra-op thread in every test here (conftest's one_torch_thread).
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class EpochCostEnv(SafeVectorEnv):

@@ -37,13 +37,8 @@ TINY = {"steps_per_epoch": 64, "num_envs": 2, "epochs": 1, "critic_iters": 1,
         "hidden_sizes": [16], "safety_start_epoch": 0}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread, as the run layer sets it (torch_threads): fast on a busy box."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# One intra-op thread in every test here (conftest's one_torch_thread).
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def trainer_with_batch(algo: str = "espo", **overrides):

@@ -28,13 +28,8 @@ TINY = {"hidden_sizes": [8], "critic_iters": 1, "cg_iters": 10, "epochs": 20,
         "safety_start_epoch": 0, "obs_normalize": False}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread, as the run layer sets it (torch_threads): fast on a busy box."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# One intra-op thread in every test here (conftest's one_torch_thread).
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class PlaybackEnv:
