@@ -79,7 +79,7 @@ lint: setup
 	$(V)/bin/lint-imports
 
 test: setup
-	$(VPY) -m pytest -q tests
+	$(VPY) -m pytest -q --durations=25 tests
 
 test-fast: setup
 	$(VPY) -m pytest -q -m "not ros and not slow" tests

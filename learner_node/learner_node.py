@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -55,6 +54,7 @@ from espo_ros.ros.convert import run_info_msg, stats_msg, to_msg
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
+from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 from espo_ros.run.folder import RunFolder, default_run_name
 from espo_ros.run.session import run_training
 
@@ -246,14 +246,6 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
     return 0
 
 
-def spin_quietly(executor: SingleThreadedExecutor) -> None:
-    """The executor thread; Ctrl-C shuts the context down, which ends it (not an error)."""
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
-
-
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "learner_node", __doc__, [
@@ -283,8 +275,7 @@ def main(args: list[str] | None = None) -> int:
         node = LearnerNode()
         executor.add_node(node)
         # The executor delivers messages on its own thread; the epoch loop runs here.
-        spinner = threading.Thread(target=spin_quietly, args=(executor,), daemon=True)
-        spinner.start()
+        spinner = BackgroundSpinner(executor).start()
         code = run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
@@ -309,13 +300,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.flush_publishers()
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
-        if spinner is not None:
-            spinner.join(timeout=5.0)  # never destroy what the executor thread still waits on
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        tear_down(executor, spinner, node)  # the executor thread stops before any destroy
     return code
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 
 import numpy as np
@@ -29,6 +28,7 @@ from std_msgs.msg import Float64MultiArray
 from espo_ros.contract import EXIT_OK, EXIT_SIM_TIMEOUT, EXIT_USAGE
 from espo_ros.deploy.joints import sim_joints, sim_layout
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
+from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 from espo_ros.ros.taker import SubscriptionTaker
 
 
@@ -116,14 +116,6 @@ class Bridge:
         return episodes
 
 
-def spin_quietly(executor: SingleThreadedExecutor) -> None:
-    """The executor thread (reset service answers, EnvSpec); Ctrl-C's shutdown ends it."""
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sim_bridge", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -144,8 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node("sim_bridge")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=spin_quietly, args=(executor,), daemon=True)
-    spinner.start()
+    spinner = BackgroundSpinner(executor).start()
     code = EXIT_OK
     bridge = None
     try:
@@ -163,10 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         if bridge is not None:  # wait sets freed before the context, never by the GC
             bridge.taker.close()
             bridge.env.close()
-        executor.shutdown(timeout_sec=5)
-        spinner.join(timeout=5)  # never destroy what the executor thread still waits on
-        node.destroy_node()
-        rclpy.try_shutdown()
+        tear_down(executor, spinner, node)  # the executor thread stops before any destroy
     return code
 
 

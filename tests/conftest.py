@@ -94,17 +94,24 @@ def ros_node():
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from espo_ros.ros.spinning import BackgroundSpinner, tear_down
+
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f"test_probe_{os.getpid()}", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = BackgroundSpinner(executor).start()
     yield node
-    executor.shutdown(timeout_sec=2)
-    node.destroy_node()
-    rclpy.shutdown(context=context)
+    # The spin thread leaves the executor before anything is destroyed: destroying under a
+    # running wait once hung a suite run in C++, out of pytest-timeout's reach.
+    assert spinner.stop(timeout=10), "the probe's executor thread did not stop in 10 s"
+    # And on a thread of its own: should rclpy's C++ still block, this test is the only loss.
+    closing = threading.Thread(target=tear_down, args=(executor, spinner, node, context),
+                               daemon=True)
+    closing.start()
+    closing.join(timeout=30)
+    assert not closing.is_alive(), "rclpy teardown of the probe node blocked for 30 s"
 
 
 @pytest.fixture

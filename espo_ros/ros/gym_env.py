@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import threading
 from typing import Any
 
 import gymnasium
@@ -37,7 +36,7 @@ import rclpy
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -48,6 +47,7 @@ from espo_ros.ros.remote_env import (  # noqa: F401 - the errors are this module
     SimMismatchError,
     SimTimeoutError,
 )
+from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 
 ENV_ID = "espo_ros/RosSim-v0"
 _names = itertools.count()
@@ -60,13 +60,6 @@ def register_envs() -> None:
         # episodes the sim goes on with).
         gymnasium.register(ENV_ID, entry_point="espo_ros.ros.gym_env:RosSimEnv",
                            vector_entry_point="espo_ros.ros.gym_env:RosSimVectorEnv")
-
-
-def _spin(executor: SingleThreadedExecutor) -> None:
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
 
 
 class SimClient:
@@ -84,7 +77,7 @@ class SimClient:
             if not 0 < value < float("inf"):
                 raise ValueError(f"{name}={value!r} is invalid: expected seconds > 0")
         signer = Signer.from_key_file(key_file)  # a bad key file fails before any ROS
-        self.context = self.executor = self.thread = None
+        self.context = self.executor = self.spinner = None
         self.remote = None
         self.owns_node = node is None
         self.node = node
@@ -98,8 +91,7 @@ class SimClient:
                                      context=self.context)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(node)
-            self.thread = threading.Thread(target=_spin, args=(self.executor,), daemon=True)
-            self.thread.start()
+            self.spinner = BackgroundSpinner(self.executor).start()
             self.node = node
         try:
             self.remote = RemoteVectorEnv(node, namespaces, step_timeout=step_timeout,
@@ -137,14 +129,8 @@ class SimClient:
             self.remote.close()
             self.remote = None
         if self.owns_node:
-            # Order as in sim_bridge: nothing destroyed that the executor thread waits on.
-            if self.executor is not None:
-                self.executor.shutdown(timeout_sec=5)
-            if self.thread is not None:
-                self.thread.join(timeout=5)
-            self.node.destroy_node()
-            if self.context is not None:
-                rclpy.try_shutdown(context=self.context)
+            # The executor thread stops before anything it waits on is destroyed.
+            tear_down(self.executor, self.spinner, self.node, self.context)
             self.owns_node = False
 
 
