@@ -5,7 +5,8 @@
     .venv/bin/python bench/sample_efficiency.py --report-only   # rebuild the report
 
 Trains every (task, algo, seed) with ``espo train --inprocess ... --out OUT/runs/NAME``, so each
-run is recorded to ``OUT/runs/NAME.mcap`` like every run, at most ``--jobs`` processes at once.
+run is recorded to ``OUT/runs/NAME/NAME_0.mcap`` like every run, at most ``--jobs``
+processes at once.
 A run whose .mcap is already complete is skipped (an interrupted benchmark resumes; an
 unfinished .mcap is removed and its run restarted). The report is built only from the MCAP
 records (``espo_ros.record.report_data.load_run``): ``OUT/README.md``, ``OUT/results.json``
@@ -125,6 +126,13 @@ def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
             "--out", str(run_dir)]
 
 
+def record_path(runs_dir: Path, name: str) -> Path:
+    """NAME/NAME_0.mcap (the run folder is a rosbag2 bag), or an earlier benchmark's
+    NAME.mcap beside it when only that exists."""
+    new, old = runs_dir / name / f"{name}_0.mcap", runs_dir / f"{name}.mcap"
+    return old if old.exists() and not new.exists() else new
+
+
 def mcap_state(path: Path) -> str:
     """'missing', 'complete' or 'partial'."""
     if not path.exists():
@@ -175,7 +183,7 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
     An unfinished record and a stale run folder are removed."""
     n_envs = args.num_envs[task]
     name = run_name(task, algo, seed, n_envs)
-    run_dir, mcap = runs_dir / name, runs_dir / f"{name}.mcap"
+    run_dir, mcap = runs_dir / name, record_path(runs_dir, name)
     state = mcap_state(mcap)
     if state == "complete":
         _check_complete(mcap, args, n_envs)
@@ -186,6 +194,7 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
         mcap.unlink()
     if run_dir.exists():
         shutil.rmtree(run_dir)
+    mcap = run_dir / f"{name}_0.mcap"  # where the new run records
     cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir, n_envs)
     return name, cmd, run_dir, mcap, runs_dir / f"{name}.log"
 
@@ -1057,7 +1066,7 @@ def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
-                mcap = runs_dir / f"{run_name(task, algo, seed, args.num_envs[task])}.mcap"
+                mcap = record_path(runs_dir, run_name(task, algo, seed, args.num_envs[task]))
                 state = mcap_state(mcap)
                 if state == "complete":
                     paths.append(mcap)

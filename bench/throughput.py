@@ -393,7 +393,7 @@ def measure_train_runs(log) -> dict:
                  "env_steps_per_s_wall": steps / wall, "env_steps_per_s_train": steps / t_train,
                  "env_steps_per_s_rollout": steps / t_roll}
             if mode == "record":
-                mcap = run_dir.parent / f"{run_dir.name}.mcap"
+                mcap = run_dir / f"{run_dir.name}_0.mcap"  # the run folder is a rosbag2 bag
                 info = inspect(mcap)
                 dur = info.duration_ns / 1e9
                 r["mcap"] = {"complete": info.complete, "size_bytes": info.size_bytes,

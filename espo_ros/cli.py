@@ -19,6 +19,7 @@ from espo_ros.contract import (
 from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
+from espo_ros.record.bag import resolve_record
 from espo_ros.record.reader import check_input_file, inspect, recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
@@ -116,11 +117,12 @@ def _stamp(ns: int) -> str:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """What `ros2 bag info` shows, plus the run's summary."""
-    check_input_file(args.file)
-    info = inspect(args.file)
+    path = resolve_record(args.file)  # a run folder (bag directory): its newest record
+    check_input_file(path)
+    info = inspect(path)
     if not info.profile and not info.topics:
-        raise ValueError(f"{args.file} is not a readable MCAP file ({info.error})")
-    print(f"Files:             {args.file}")
+        raise ValueError(f"{path} is not a readable MCAP file ({info.error})")
+    print(f"Files:             {path}")
     print(f"Bag size:          {_size(info.size_bytes)}")
     print("Storage id:        mcap")
     print(f"Duration:          {info.duration_ns / 1e9:.9f}s")
@@ -133,11 +135,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     for i, line in enumerate(lines):
         print(("Topic information: " if i == 0 else " " * 19) + line)
     if not info.complete:
-        print(f"\nINCOMPLETE: {args.file} has no summary/footer (recorder killed?); counts "
-              f"come from a scan. Fix it with: espo recover {args.file} -o FIXED.mcap")
+        print(f"\nINCOMPLETE: {path} has no summary/footer (recorder killed?); counts "
+              f"come from a scan. Fix it with: espo recover {path} -o FIXED.mcap")
         return EXIT_RECORD_INCOMPLETE
     try:
-        s = summary(load_run(args.file))
+        s = summary(load_run(path))
     except ValueError as err:
         print(f"\nRun: no training summary ({err})")
         return 0
@@ -156,7 +158,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from espo_ros.record.report import write_report  # matplotlib: only for this command
 
     out = Path(args.out or "report")
-    write_report([Path(p) for p in args.files], out)
+    write_report([resolve_record(p) for p in args.files], out)
     print((out / "report.txt").read_text())
     print(f"espo report: wrote {out}/ (report.txt, progress.csv per run, PNG plots)")
     return 0
@@ -165,7 +167,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from espo_ros.run.evaluate import evaluate  # torch: only for this command
 
-    result = evaluate(args.file, episodes=args.episodes, seed=args.seed,
+    result = evaluate(resolve_record(args.file), episodes=args.episodes, seed=args.seed,
                       deterministic=not args.stochastic)
     for i, (r, c, n) in enumerate(zip(result.returns, result.costs, result.lengths)):
         print(f"episode {i + 1:3d}: EpRet {r:9.2f}  EpCost {c:8.2f}  EpLen {n}")
@@ -178,18 +180,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from espo_ros.ros.replay import replay  # rclpy: only for this command
 
-    replay(args.file, rate=args.rate, topics=args.topics, loop=args.loop,
+    replay(resolve_record(args.file), rate=args.rate, topics=args.topics, loop=args.loop,
            wait_for_subscribers=args.wait)
     return 0
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    if Path(args.output).resolve() == Path(args.file).resolve():
+    path = resolve_record(args.file)
+    if Path(args.output).resolve() == path.resolve():
         raise ValueError(f"-o {args.output} is the input itself; -o must name a new file "
                          "(the damaged input is kept as it is)")
-    report = recover(args.file, args.output)  # refuses non-MCAP input and any existing output
+    report = recover(path, args.output)  # refuses non-MCAP input and any existing output
     state = "was complete" if report.input_complete else f"was damaged ({report.error})"
-    print(f"espo recover: {args.file} {state}; wrote {args.output} with "
+    print(f"espo recover: {path} {state}; wrote {args.output} with "
           f"{report.message_count} messages, {report.metadata_records} metadata records, "
           f"{report.attachments} attachments")
     for topic, n in sorted(report.messages_per_topic.items()):
@@ -219,16 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     envs.set_defaults(func=cmd_envs)
 
     info = sub.add_parser("info", help="what a run record holds (like ros2 bag info)")
-    info.add_argument("file")
+    info.add_argument("file", help="a run folder or its .mcap record")
     info.set_defaults(func=cmd_info)
 
     report = sub.add_parser("report", help="tables, progress.csv and plots of run records")
-    report.add_argument("files", nargs="+")
+    report.add_argument("files", nargs="+", help="run folders or .mcap records")
     report.add_argument("--out", default=None, help="output folder (default ./report)")
     report.set_defaults(func=cmd_report)
 
     replay = sub.add_parser("replay", help="publish a record on ROS 2 (like ros2 bag play)")
-    replay.add_argument("file")
+    replay.add_argument("file", help="a run folder or its .mcap record")
     replay.add_argument("--rate", type=float, default=1.0, help="time scale; 0 = no pauses")
     replay.add_argument("--topics", nargs="+", default=None)
     replay.add_argument("--loop", action="store_true")
@@ -237,14 +240,14 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(func=cmd_replay)
 
     ev = sub.add_parser("eval", help="run episodes with the last policy of a record")
-    ev.add_argument("file")
+    ev.add_argument("file", help="a run folder or its .mcap record")
     ev.add_argument("--episodes", type=int, default=5)
     ev.add_argument("--seed", type=int, default=10_000)
     ev.add_argument("--stochastic", action="store_true", help="sample actions (default: mean)")
     ev.set_defaults(func=cmd_eval)
 
     rec = sub.add_parser("recover", help="rewrite a damaged record as a valid indexed file")
-    rec.add_argument("file")
+    rec.add_argument("file", help="a run folder or its .mcap record")
     rec.add_argument("-o", "--output", required=True)
     rec.set_defaults(func=cmd_recover)
     return parser

@@ -44,6 +44,7 @@ from espo_ros.contract import (
     run_topics,
 )
 from espo_ros.protocol import COMMAND_SIGNED, STEP_SIGNED, Signer
+from espo_ros.record.bag import finish_record
 from espo_ros.record.metadata import (
     RUN_INFO_SIGNED,
     GapTracker,
@@ -196,7 +197,7 @@ class RecorderNode(Node):
         report = self.gaps.report(self.writer.message_counts, self.run_session)
         if not self.writer.finished:
             self.writer.add_metadata(RECORDING_REPORT, report)
-            self.writer.finish()
+            finish_record(self.writer)  # and metadata.yaml when output is a bag's file
         return report
 
 

@@ -258,7 +258,7 @@ def record(tmp_path_factory) -> Path:
                         "--num-envs", "2", "--set", "critic_iters=1", "--out", str(d / "run"),
                         train=True)
     assert code == 0, err
-    (path,) = d.glob("*.mcap")
+    (path,) = d.glob("run/*.mcap")  # inside the run folder (a rosbag2 bag)
     return path
 
 

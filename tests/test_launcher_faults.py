@@ -132,10 +132,10 @@ def test_recorder_out_of_disk_says_so_and_exits_non_zero(train, tmp_path):
     proc.wait_for("epoch    1/50", timeout=120)
     # The recorder's disk is full: a file size limit makes its next write fail with EFBIG,
     # as ENOSPC would (no mount needed); the learner's files are not limited.
-    size = (tmp_path / "run.mcap").stat().st_size
+    size = (tmp_path / "run" / "run_0.mcap").stat().st_size
     resource.prlimit(recorder, resource.RLIMIT_FSIZE, (size + 512, size + 512))
     assert_record_failure_reported(proc, "recorder_node exited with status 5 while recording")
-    assert re.search(r"recorder_node: error: writing \S+run\.mcap failed \(File too large\)",
+    assert re.search(r"recorder_node: error: writing \S+run_0\.mcap failed \(File too large\)",
                      proc.output), proc.output
 
 
@@ -175,7 +175,7 @@ def test_signal_to_espo_train_alone_stops_everything_in_seconds(train, tmp_path,
     assert time.monotonic() - sent < 12.0, proc.output
     assert "epoch    4/50" not in proc.output
     assert not Path(f"/proc/{learner}").exists()  # forwarded: the learner is gone too
-    record = tmp_path / "run.mcap"
+    record = tmp_path / "run" / "run_0.mcap"
     require_complete(record)  # the recorder finished the file
     report = inspect(record).metadata[RECORDING_REPORT]
     assert report and all("missing_in_sequence=0" in line for line in report.values())
@@ -190,7 +190,7 @@ def test_killed_learner_is_reported_as_128_plus_signal(train, tmp_path):
     os.kill(learner, signal.SIGKILL)
     assert proc.wait(timeout=60) == 128 + signal.SIGKILL, proc.output
     assert "espo: learner_node was killed by SIGKILL (status 137)" in proc.output
-    require_complete(tmp_path / "run.mcap")  # the recorder still finished its file
+    require_complete(tmp_path / "run" / "run_0.mcap")  # the recorder still finished its file
 
 
 def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs, tmp_path):

@@ -38,7 +38,7 @@ def recorded_runs(tmp_path_factory) -> dict[str, Path]:
     for mode, extra in (("ros", []), ("inprocess", ["--inprocess"])):
         done = espo("train", *TRAIN, *extra, "--out", str(base / mode))
         assert done.returncode == 0, done.stdout + done.stderr
-        out[mode] = base / f"{mode}.mcap"
+        out[mode] = base / mode / f"{mode}_0.mcap"  # the run folder is a rosbag2 bag
         assert out[mode].exists(), done.stdout
     return out
 
@@ -70,7 +70,7 @@ def test_every_message_decodes_to_what_was_published_with_zero_loss(recorded_run
     assert all(len(s.observations) == 4 * 11 and len(s.costs) == 4 for s in steps)
     # The values are those the learner saw: its per-epoch EpRet equals the recomputation
     # from the recorded rewards of the episodes that finished in the epoch.
-    progress = (path.parent / mode / "progress.csv").read_text().splitlines()
+    progress = (path.parent / "progress.csv").read_text().splitlines()
     assert len(progress) == 4
     assert stats[0].ep_ret == pytest.approx(float(progress[1].split(",")[2]), rel=1e-12)
     assert len(topics["/espo/learner/policy"]) >= 1
@@ -283,13 +283,13 @@ def test_resumed_run_gets_its_own_record_and_keeps_the_first(tmp_path):
     first = espo("train", "--inprocess", "--epochs", "1", "--steps-per-epoch", "400",
                  "--num-envs", "4", "--set", "critic_iters=1", "--out", str(out))
     assert first.returncode == 0, first.stderr
-    original = tmp_path / "run.mcap"
+    original = out / "run_0.mcap"
     before = original.read_bytes()
     again = espo("train", "--inprocess", "--resume", str(out), "--epochs", "2")
     assert again.returncode == 0, again.stderr
     assert original.read_bytes() == before  # nothing already recorded is lost
-    resumed = sorted(tmp_path.glob("run-resumed-*.mcap"))
-    assert len(resumed) == 1
+    resumed = sorted(p for p in out.glob("*.mcap") if p != original)
+    assert [p.name for p in resumed] == ["run_1.mcap"]  # rosbag2's next file of the bag
     stats = inspect(resumed[0]).topics["/espo/learner/stats"]
     assert stats.message_count == 1
 

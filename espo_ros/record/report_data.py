@@ -33,6 +33,7 @@ from espo_ros.contract import (
     UPDATE_STATS_TYPE,
     in_namespace,
 )
+from espo_ros.record.bag import record_name
 from espo_ros.record.fields import MODE_METRIC, SAMPLE_TIMING_METRIC, STATS_FIELD_METRICS
 from espo_ros.record.reader import McapInfo, inspect
 
@@ -73,8 +74,8 @@ class RunData:
 
     @property
     def name(self) -> str:
-        """The file's stem."""
-        return self.path.stem
+        """The file's stem; for the first file of a run folder (``RUN/RUN_0.mcap``) RUN."""
+        return record_name(self.path)
 
     @property
     def task(self) -> str:

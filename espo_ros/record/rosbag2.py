@@ -28,7 +28,7 @@ class TopicState:
     count: int = 0
 
 
-def rosbag2_metadata_yaml(
+def rosbag2_metadata_node(
     file_name: str,
     topics: Iterable[TopicState],
     start_ns: int,
@@ -36,7 +36,8 @@ def rosbag2_metadata_yaml(
     message_count: int,
     custom_data: Mapping[str, str],
     ros_distro: str,
-) -> str:
+) -> dict:
+    """BagMetadata as yaml.hpp's ``convert<BagMetadata>::encode`` builds it, for one file."""
     duration = max(0, end_ns - start_ns) if message_count else 0
     starting = start_ns if message_count else 0
     topics_with_count = []
@@ -56,7 +57,7 @@ def rosbag2_metadata_yaml(
             },
             "message_count": t.count,
         })
-    node = {
+    return {
         "version": ROSBAG2_METADATA_VERSION,
         "storage_identifier": "mcap",
         "duration": {"nanoseconds": duration},
@@ -77,5 +78,4 @@ def rosbag2_metadata_yaml(
         "custom_data": dict(custom_data),
         "ros_distro": ros_distro,
     }
-    return yaml.safe_dump(node, sort_keys=False, default_flow_style=False)
 

@@ -19,7 +19,7 @@ import yaml
 from mcap.writer import CompressionType, Writer
 
 from espo_ros.record.definitions import ros2_definition_text, schema_type_name
-from espo_ros.record.rosbag2 import ROSBAG2_METADATA_NAME, TopicState, rosbag2_metadata_yaml
+from espo_ros.record.rosbag2 import ROSBAG2_METADATA_NAME, TopicState, rosbag2_metadata_node
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
@@ -74,6 +74,8 @@ class RunRecorder:
         self._end_ns = 0
         self._count = 0
         self._finished = False
+        self.rosbag2_node: dict | None = None
+        """The file's BagMetadata (rosbag2 record), set by :meth:`finish`."""
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         try:
             self._writer = Writer(
@@ -239,9 +241,11 @@ class RunRecorder:
             return
         self._finished = True
         try:
-            serialized = rosbag2_metadata_yaml(
+            self.rosbag2_node = rosbag2_metadata_node(
                 os.path.basename(self.path), self._channels.values(), self._start_ns,
                 self._end_ns, self._count, self._custom_data, self._ros_distro)
+            serialized = yaml.safe_dump(self.rosbag2_node, sort_keys=False,
+                                        default_flow_style=False)
             self._writer.add_metadata(
                 ROSBAG2_METADATA_NAME, {"serialized_metadata": serialized})
             self._writer.finish()

@@ -16,6 +16,7 @@ from typing import TextIO
 from espo_ros.algo.metrics import Metrics
 from espo_ros.config import TrainConfig
 from espo_ros.envs.tasks import FIXED_LENGTH_TASKS
+from espo_ros.record.bag import bag_file_name, bag_files, bag_index
 from espo_ros.record.metadata import omnisafe_config
 
 
@@ -215,17 +216,12 @@ def new_log_path(run_dir: Path, name: str) -> Path:
 
 
 def new_recording_path(run_dir: Path) -> Path:
-    """runs/<task>-<algo>-s<seed>-<time>.mcap beside the run folder of the same name.
-
-    An existing record is never overwritten (a resumed run gets a file of its own)."""
+    """``<run folder>/<run folder name>_<N>.mcap``: rosbag2's name for the Nth file of the
+    bag the run folder is (espo_ros/record/bag.py); 0 for a new run, the next free index
+    for a resumed one, so an existing record is never overwritten."""
     run_dir = Path(run_dir).resolve()
-    path = run_dir.parent / f"{run_dir.name}.mcap"
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    k = 1
-    while path.exists():
-        path = run_dir.parent / f"{run_dir.name}-resumed-{stamp}{'' if k == 1 else f'-{k}'}.mcap"
-        k += 1
-    return path
+    taken = [bag_index(p) for p in bag_files(run_dir)]
+    return run_dir / bag_file_name(run_dir, max(taken, default=-1) + 1)
 
 
 def print_run_summary(run_dir: Path, mcap: Path | None) -> None:

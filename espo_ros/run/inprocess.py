@@ -35,6 +35,7 @@ from espo_ros.contract import (
     run_topics,
 )
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
+from espo_ros.record.bag import finish_record
 from espo_ros.record.cdr import CdrEncoder
 from espo_ros.record.fields import (
     clock_fields,
@@ -149,7 +150,7 @@ class InprocessRecorder:
             counts = self.writer.message_counts
             self.writer.add_metadata(RECORDING_REPORT, {
                 t: report_line(n, n, 0) for t, n in counts.items()})
-            self.writer.finish()
+            finish_record(self.writer)  # and the run folder's metadata.yaml
 
 
 def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
