@@ -1,5 +1,9 @@
 """sim_node: N copies of a safe MuJoCo task, stepped in lockstep with a learner over ROS 2.
 
+A lifecycle node: configure reads the parameters and builds the envs; activate serves
+(EnvSpec, resets, commands); deactivate stops serving, keeping lease and step index; cleanup
+closes the envs; shutdown exits 0. autostart (default true) configures and activates at start.
+
 Topics (relative to the node's namespace, /espo by default):
   sim/spec (EnvSpec, latched), sim/transitions (StepBatch), learner/command (CommandBatch, in),
   sim/reset (Reset service), /clock (sim time, never rewound), /diagnostics (rejections).
@@ -15,49 +19,35 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
-from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
+from espo_msgs.msg import CommandBatch
 from espo_msgs.srv import Reset
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
 from espo_ros.config_ranges import SEED_LIMIT
 from espo_ros.contract import (
-    CLOCK,
     COMMAND_BATCH_TYPE,
-    DIAGNOSTICS,
     EXIT_IDLE,
     EXIT_OK,
     EXIT_USAGE,
-    LEARNER_COMMAND,
     RESET_TYPE,
     SEED_MAX,
-    SIM_RESET,
-    SIM_SPEC,
-    SIM_TRANSITIONS,
 )
 from espo_ros.envs.tasks import TASKS, task_spec
-from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.protocol import (
     COMMAND_SIGNED,
     NO_SESSION,
     RESET_REQUEST_SIGNED,
     RESET_RESPONSE_SIGNED,
-    Lease,
-    RateLimit,
-    Signer,
 )
 from espo_ros.record.fields import f64
 from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_to_msg
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
-from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
+from sim_node.lifecycle import SimLifecycle
 
 
 @dataclass(frozen=True)
@@ -72,52 +62,7 @@ class SimParams:
     lease_timeout: float
 
 
-class SimNode(Node):
-    def __init__(self) -> None:
-        super().__init__("sim_node")
-        self.params = self._read_params()
-        self.env = SafeVectorEnv(self.params.task, self.params.num_envs,
-                                 self.params.env_index_offset)
-        self.sim_id = self.get_namespace().rstrip("/") + "/" + self.get_name()
-        self.next_step = 0  # the index the next command must carry; never rewinds
-        # Sim time in integer ns: advances by dt per vector step, across resets (never
-        # rewound), exactly as the in-process record stamps it.
-        self.sim_time_ns = 0
-        self.dt_ns = round(self.env.dt * 1e9)
-        self.rejected = 0
-        self.duplicates = 0
-        self.clipped_total = 0
-        self.last_seed = self.params.seed
-        # The session protocol (docs/ros.md): only the leased session steps this sim, signed
-        # under the run key when there is one; the last answer is kept for a re-sent command.
-        self.signer = Signer.from_key_file(self.params.key_file)
-        self.lease = Lease(round(self.params.lease_timeout * 1e9))
-        self.last_answer: StepBatch | None = None
-        self.report_limit = RateLimit(per_second=10)
-        self.env.reset(self.params.seed)
-
-        self.spec_pub = self.create_publisher(EnvSpec, SIM_SPEC, LATCHED_QOS)
-        self.step_pub = self.create_publisher(StepBatch, SIM_TRANSITIONS, STEP_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.clock_pub = (self.create_publisher(Clock, CLOCK, STEP_QOS)
-                          if self.params.publish_clock else None)
-        # Raw: the session is read by offset, so a foreign command is dropped undecoded.
-        self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command_bytes,
-                                 STEP_QOS, raw=True)
-        self.create_service(Reset, SIM_RESET, self.on_reset)
-        # Idle time and leases on the steady clock: with use_sim_time the ROS clock is the
-        # sim's own /clock, which stands still exactly when no command comes.
-        self.last_command_ns = time.monotonic_ns()
-        if self.params.idle_timeout > 0:  # the timer too: a ROS-time one would never fire
-            self.create_timer(1.0, self.check_idle,
-                              clock=RosClock(clock_type=ClockType.STEADY_TIME))
-        self.publish_spec()
-        first = self.params.env_index_offset
-        last = first + self.params.num_envs - 1
-        self.get_logger().info(
-            f"{self.params.task} x{self.params.num_envs} (envs {first}..{last}) ready; "
-            f"waiting for commands on {self.resolve_topic_name(LEARNER_COMMAND)}")
-
+class SimNode(SimLifecycle):
     def _read_params(self) -> SimParams:
         def declare(name, default, description, **ranges):
             self.declare_parameter(name, default, ParameterDescriptor(
@@ -168,6 +113,9 @@ class SimNode(Node):
         # Cheapest checks first: a flood of foreign commands costs an offset read each.
         try:
             session, index = sequence_key(COMMAND_BATCH_TYPE, data)
+            if not self.active:
+                self.reject(self.inactive("commands are dropped"), index)
+                return
             if session != self.lease.session or session == NO_SESSION:  # 0: not leased
                 self.reject(self.lease.refusal(session), index)
                 return
@@ -209,11 +157,17 @@ class SimNode(Node):
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=out.header.stamp))
 
+    def inactive(self, what: str) -> str:
+        return (f"{self.sim_id} is inactive: {what} until it is activated (ros2 lifecycle "
+                f"set {self.sim_id} activate)")
+
     def reset_refusal(self, request: Reset.Request) -> str | None:
         if not self.signer.verify(RESET_TYPE + "_Request", request, RESET_REQUEST_SIGNED):
             return "bad MAC: the reset is not signed with this run's key (key_file)"
         if request.release:  # the session id travels in the clear: the MAC guards this
-            return self.lease.release(request.session_id)
+            return self.lease.release(request.session_id)  # inactive too: the envs stay
+        if not self.active:
+            return self.inactive("resets are refused")
         top = SEED_MAX - self.params.env_index_offset - self.env.num_envs
         if not 0 <= request.seed <= top:
             return (f"seed {request.seed} is invalid: expected 0 <= seed <= {top} (env i "
@@ -266,7 +220,8 @@ class SimNode(Node):
             print(f"sim_node {self.sim_id}: rejected messages: {self.rejected}, commands "
                   f"answered again: {self.duplicates}, clipped action values: "
                   f"{self.clipped_total}", flush=True)
-        self.env.close()
+        if self.env is not None:
+            self.env.close()
         super().destroy_node()
 
 
@@ -274,19 +229,19 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "sim_node", __doc__, [
             "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout",
-            "key_file", "lease_timeout"]):
+            "key_file", "lease_timeout", "autostart"]):
         return EXIT_OK
     rclpy.init(args=argv)
     code = EXIT_OK
     node = None
     try:
         node = SimNode()
-        rclpy.spin(node)
+        rclpy.spin_until_future_complete(node, node.finished)  # or Ctrl-C, idle_timeout
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
         code = int(exc.code or 0)
-    except ValueError as err:  # bad parameter
+    except ValueError as err:  # bad parameter (autostart: configure failed)
         print(f"sim_node: error: {err}", file=sys.stderr)
         code = EXIT_USAGE
     except ParameterException as err:  # a -p value rclpy refuses (type, range)
