@@ -29,6 +29,10 @@ from espo_ros.run.signals import Terminated
 def add_train_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``espo train`` and the learner node's command line."""
     parser.add_argument("--task", default=None, help="safe task (see `espo envs`)")
+    parser.add_argument("--env-module", default=None,
+                        help="your own env: the module that registers --task (a Gymnasium id)")
+    parser.add_argument("--model", default=None,
+                        help="your own MuJoCo model: its task YAML (docs/own-robot.md)")
     parser.add_argument("--algo", default=None, help=f"one of {', '.join(ALGORITHMS)}")
     parser.add_argument("--epochs", type=int, default=None, help="number of updates")
     parser.add_argument("--steps-per-epoch", type=int, default=None,
@@ -44,10 +48,12 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
 def explicit_overrides(args: argparse.Namespace) -> dict:
     """Settings the user gave on the command line (--set and the named options)."""
     overrides = parse_set_options(args.set)
-    for key in ("algo", "epochs", "steps_per_epoch", "num_envs", "seed"):
+    for key in ("algo", "epochs", "steps_per_epoch", "num_envs", "seed", "env_module"):
         value = getattr(args, key)
         if value is not None:
             overrides[key] = value
+    if args.model is not None:  # absolute: the record's config rebuilds it from anywhere
+        overrides["model"] = str(Path(args.model).resolve()) if args.model else ""
     if args.task is not None:
         if overrides.get("task", args.task) != args.task:
             raise ConfigError(f"--task {args.task} and --set task={overrides['task']} disagree; "
@@ -86,6 +92,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError(f"--resume {args.resume}: no such checkpoint or run folder")
     cfg = config_from_args(args)
     check_ros_options(args, cfg.num_envs)  # like every setting: before any file exists
+    if cfg.env_module or cfg.model:  # your own env, built once: its problem before any file
+        SafeVectorEnv(cfg.task, 1, env_module=cfg.env_module, model=cfg.model).close()
     if args.inprocess:
         return train_inprocess(cfg, out=args.out, resume=args.resume, record=not args.no_record)
     return train_ros(cfg, out=args.out, resume=args.resume, sim_nodes=args.sim_nodes,

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+# Re-exported: callers read setting files and catch ConfigError through this module.
+from espo_ros.config_files import ConfigError, load_overrides, parse_set_options  # noqa: F401
 from espo_ros.config_ranges import RANGES
-from espo_ros.envs.tasks import TASKS, task_spec
+from espo_ros.envs.custom import OWN_ENV, default_cost_limit, model_task_name, task_problem
+from espo_ros.envs.tasks import TASKS
 
 
 def _config_dir() -> Path:
@@ -77,7 +78,11 @@ class TrainConfig:
     """Every setting of a run. Defaults are the velocity preset (paper Table 7, OmniSafe)."""
 
     task: str = DEFAULT_TASK
-    """Safe task name (see `espo envs`)."""
+    """Safe task name (see `espo envs`), or your own env's id (docs/own-robot.md)."""
+    env_module: str = ""
+    """Your own Gymnasium env: the module that registers the task id."""
+    model: str = ""
+    """Your own MuJoCo model: its task YAML, which names the MJCF, reward and cost."""
     algo: str = "espo"
     """espo, pcrpo, crpo, trpo_lag, ppo_lag, pcpo, cup, or espo_ + crpo, trpo_lag, pcpo, cup."""
     seed: int = 0
@@ -203,10 +208,6 @@ class TrainConfig:
 CONFIG_FIELDS = {f.name: f for f in fields(TrainConfig)}
 
 
-class ConfigError(ValueError):
-    """A setting is unknown or outside its valid range."""
-
-
 def _int(value: Any) -> int:
     """An integer from an int, an integral float or a decimal string; never from a bool."""
     if isinstance(value, bool):
@@ -269,7 +270,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError(f"setting {name}={getattr(cfg, name)!r} is invalid; "
                               f"expected {rng}")
 
-    need(cfg.task in TASKS, "task", "one of: " + ", ".join(TASKS))
+    problem = task_problem(cfg.task, cfg.env_module, cfg.model)  # built in, or your own env
+    if problem is not None:
+        raise ConfigError(problem)
     need(cfg.algo in ALGORITHMS, "algo", "a known algorithm, one of: " + ", ".join(ALGORITHMS))
     for name, (ok, rng) in RANGES.items():
         need(ok(getattr(cfg, name)), name, rng)
@@ -282,41 +285,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 def preset_path(task: str) -> Path | None:
     path = CONFIG_DIR / f"{task}.yaml"
     return path if path.exists() else None
-
-
-def load_overrides(path: str | Path) -> dict[str, Any]:
-    """Reads a YAML file of overrides; unknown keys fail with the valid keys."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {path} is a directory; expected a YAML file") from None
-    except OSError as err:
-        raise ConfigError(f"config file {path} cannot be read: {err.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"config file {path} is not a text file; expected YAML") from None
-    except yaml.YAMLError as err:
-        problem = " ".join(str(err).split())  # YAML's message spans lines: keep one
-        raise ConfigError(f"config file {path} is not valid YAML: {problem}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping of setting: value")
-    return data
-
-
-def parse_set_options(items: list[str]) -> dict[str, Any]:
-    """Parses ``key=value`` strings (values read as YAML scalars)."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r} is not of the form key=value")
-        try:
-            out[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError:
-            out[key.strip()] = raw  # not a YAML scalar ("[1,"): the setting's check names it
-    return out
 
 
 def task_of_config_file(path: str | Path) -> str | None:
@@ -347,15 +315,17 @@ def _chosen_task(task: Any, config_file: str | Path | None, file_layer: dict[str
     if config_file is not None and Path(config_file).stem in TASKS:
         named.append((Path(config_file).stem, f"config file {config_file}, the preset of "
                                               f"{Path(config_file).stem}"))
+    own = any(overrides.get(k) or file_layer.get(k) for k in ("env_module", "model"))
     for value, source in named:
-        if not isinstance(value, str) or value not in TASKS:
+        if not isinstance(value, str) or (value not in TASKS and not own):
             raise ConfigError(f"setting task={value!r} (from {source}) is invalid; expected "
-                              f"one of: {', '.join(TASKS)}")
+                              f"one of: {', '.join(TASKS)}; or {OWN_ENV}")
     if len({value for value, _ in named}) > 1:
         raise ConfigError("settings disagree on the task: " + ", ".join(
             f"task={value} ({source})" for value, source in named)
             + "; name one task (a preset or config file is tuned for its own task)")
-    return named[0][0] if named else DEFAULT_TASK
+    model = overrides.get("model", file_layer.get("model"))  # unnamed: the model's own task
+    return named[0][0] if named else model_task_name(model) or DEFAULT_TASK
 
 
 def build_config(task: str | None = None, config_file: str | Path | None = None,
@@ -372,9 +342,7 @@ def build_config(task: str | None = None, config_file: str | Path | None = None,
         layers.append((str(config_file), file_layer))
     layers.append(("command line", overrides))
 
-    # A task without a preset still gets its own default limit (safe-tasks.md).
-    values: dict[str, Any] = {"task": chosen_task,
-                              "cost_limit": task_spec(chosen_task).default_cost_limit}
+    values: dict[str, Any] = {}
     for source, layer in layers:
         for key, value in layer.items():
             if key not in CONFIG_FIELDS or key == "preset":
@@ -384,7 +352,10 @@ def build_config(task: str | None = None, config_file: str | Path | None = None,
             values[key] = _coerce(key, value)
     values["task"] = chosen_task
     values["preset"] = str(preset) if preset else ""
-    return validate(TrainConfig(**values))
+    cfg = validate(TrainConfig(**values))
+    # A task without a preset still gets its own default limit (safe-tasks.md, task YAML).
+    return cfg if "cost_limit" in values else dataclasses.replace(
+        cfg, cost_limit=default_cost_limit(cfg.task, cfg.env_module, cfg.model))
 
 
 def field_docs() -> dict[str, str]:

@@ -42,6 +42,8 @@ _F = _finite
 # range in words). Floats that must be finite are checked as such: NaN fails every comparison,
 # but inf passes one-sided ones such as "> 0".
 RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "env_module": (lambda v: isinstance(v, str), "a module name (empty: none)"),
+    "model": (lambda v: isinstance(v, str), "a task YAML's path (empty: none)"),
     "seed": (_count(0, SEED_LIMIT - 1), "an integer, 0 <= seed < 2**32"),
     "epochs": (_count(1, MAX_EPOCHS), f"an integer, 1 <= epochs <= {MAX_EPOCHS}"),
     "steps_per_epoch": (_count(1, MAX_STEPS),

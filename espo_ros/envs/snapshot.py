@@ -8,8 +8,9 @@ they belong to the last substep's start, so they cannot be recomputed from the s
 env's numpy generator (reset noise) and the TimeLimit's step count. The task wrappers
 (espo_ros/envs/tasks.py) hold no state of their own.
 
-Envs in other processes (the sim nodes of ROS mode) are not reachable from here: for them
-``capture`` returns None and a resumed run restarts them from a seeded reset.
+Envs in other processes (the sim nodes of ROS mode) are not reachable from here: for them,
+and for envs of your own that are not MuJoCo envs, ``capture`` returns None and a resumed
+run restarts them from a seeded reset.
 """
 
 from __future__ import annotations
@@ -58,8 +59,9 @@ def _time_limit(env: Any) -> Any:
 def capture(env: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
     """(arrays, JSON-able metadata) of every env's state, or None (envs not in-process)."""
     venv = local_vector_env(env)
-    if venv is None:
-        return None
+    if venv is None or not all(isinstance(getattr(e.unwrapped, "data", None), mujoco.MjData)
+                               for e in venv.envs):
+        return None  # not in-process, or an env_module env that is no MuJoCo env
     arrays: dict[str, np.ndarray] = {}
     meta: dict[str, Any] = {"task": venv.task, "num_envs": venv.num_envs, "rng": [],
                             "elapsed_steps": []}

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from typing import NamedTuple, Protocol
 
-import gymnasium
 import numpy as np
 
-from espo_ros.envs.tasks import gym_spec, task_spec
+from espo_ros.envs.custom import resolve_task, step_seconds
 
 
 class VectorStep(NamedTuple):
@@ -44,23 +43,27 @@ class VectorEnvLike(Protocol):
 
 
 class SafeVectorEnv:
-    """N copies of one task; env i is seeded with ``seed + env_index_offset + i``."""
+    """N copies of one task; env i is seeded with ``seed + env_index_offset + i``.
 
-    def __init__(self, task: str, num_envs: int, env_index_offset: int = 0):
+    The task is a built-in one, or your own: a Gymnasium id that ``env_module`` registers,
+    or a MuJoCo model's task YAML (``model``); see espo_ros/envs/custom.py.
+    """
+
+    def __init__(self, task: str, num_envs: int, env_index_offset: int = 0,
+                 env_module: str = "", model: str = ""):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.spec = task_spec(task)
+        self.spec, make = resolve_task(task, env_module, model)
         self.task = task
         self.num_envs = num_envs
         self.env_index_offset = env_index_offset
-        gym = gym_spec(task)
-        self.envs = [gymnasium.make(gym, disable_env_checker=True) for _ in range(num_envs)]
+        self.envs = [make() for _ in range(num_envs)]
         first = self.envs[0]
         self.obs_dim = int(np.prod(first.observation_space.shape))
         self.act_dim = int(np.prod(first.action_space.shape))
         self.action_low = first.action_space.low.astype(np.float64)
         self.action_high = first.action_space.high.astype(np.float64)
-        self.dt = float(first.unwrapped.dt)
+        self.dt = step_seconds(first, task)
         self.max_episode_steps = int(first.spec.max_episode_steps)
         self._obs = np.zeros((num_envs, self.obs_dim))
 

@@ -82,7 +82,7 @@ def evaluate(path: str | Path, episodes: int = 5, seed: int = 10_000,
         raise ValueError(f"--seed {seed} is invalid: expected 0 <= seed < 2**32")
     tensors, meta = last_policy(path)
     cfg = stored_config(meta, path)
-    env = SafeVectorEnv(cfg.task, 1)
+    env = SafeVectorEnv(cfg.task, 1, env_module=cfg.env_module, model=cfg.model)
     policy = GaussianPolicy(env.obs_dim, env.act_dim, cfg.hidden_sizes, cfg.activation,
                             cfg.log_std_init)
     norm = RunningNormalizer(env.obs_dim, cfg.obs_clip, cfg.obs_normalize)

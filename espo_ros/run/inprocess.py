@@ -156,7 +156,7 @@ class InprocessRecorder:
 def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
                     resume: str | Path | None = None, record: bool = True) -> int:
     path = run_folder_for(cfg, out, resume)
-    env = SafeVectorEnv(cfg.task, cfg.num_envs)
+    env = SafeVectorEnv(cfg.task, cfg.num_envs, env_module=cfg.env_module, model=cfg.model)
     folder = RunFolder(path, cfg, resume=resume is not None)
     print(f"espo: training {cfg.algo} on {cfg.task} in-process, run folder {path}",
           flush=True)

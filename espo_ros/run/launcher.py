@@ -114,7 +114,14 @@ def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
             "-p", f"task:={cfg.task}", "-p", f"num_envs:={num_envs}",
             "-p", f"seed:={cfg.seed}", "-p", f"env_index_offset:={offset}",
             "-p", f"publish_clock:={'true' if publish_clock else 'false'}",
-            "-p", "idle_timeout:=600.0", *key_parameter(key_file)]
+            "-p", "idle_timeout:=600.0", *key_parameter(key_file), *own_env_parameters(cfg)]
+
+
+def own_env_parameters(cfg: TrainConfig) -> list[str]:
+    """Your own env's setting (env_module or model), only when set (an empty -p value is
+    no string to rclpy)."""
+    return [arg for name in ("env_module", "model") if getattr(cfg, name)
+            for arg in ("-p", f"{name}:={getattr(cfg, name)}")]
 
 
 def key_parameter(key_file: Path | None) -> list[str]:

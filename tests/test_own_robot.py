@@ -1,0 +1,274 @@
+"""Your own robot as a sim: a task YAML over an MJCF model, or a Gymnasium id an env_module
+registers; checked values, one-line errors, and training over ROS equal to in-process."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import gymnasium
+import mujoco
+import numpy as np
+import pytest
+
+from espo_ros.envs.custom import TaskError
+from espo_ros.envs.model_env import ModelEnv
+from espo_ros.envs.model_spec import ModelSpecError
+from espo_ros.envs.vector_env import SafeVectorEnv
+
+REPO = Path(__file__).resolve().parent.parent
+ARM = REPO / "examples" / "two_link_arm"
+REACH = ARM / "reach.yaml"
+GOOD = REACH.read_text()
+
+
+def write_spec(tmp_path: Path, text: str, name: str = "task.yaml") -> Path:
+    (tmp_path / "two_link_arm.xml").write_text((ARM / "two_link_arm.xml").read_text())
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+# ---------------------------------------------------------------- the task YAML
+BAD_SPECS = [
+    (GOOD + "colour: red\n", "unknown key 'colour'"),
+    (GOOD.replace("episode_steps: 200", "episode_steps: many"), "episode_steps is 'many'"),
+    (GOOD.replace("episode_steps: 200", "episode_steps: 2.5"), "expected an integer"),
+    (GOOD.replace("cost_limit: 10", "cost_limit: -1"), "cost_limit >= 0"),
+    (GOOD.replace("reduce: norm, weight: -1", "reduce: mean"), "reduce 'mean' is unknown"),
+    (GOOD.replace("above: 1.0}", "above: 1.0, limit: 2}"), "unknown key 'limit'"),
+    (GOOD.replace("reduce: max_abs, above: 1.0", "reduce: max_abs, weight: -2"),
+     "expected a cost weight >= 0"),
+    (GOOD.replace("reduce: max_abs, above: 1.0", "reduce: value"), "may be negative"),
+    (GOOD.replace("model: two_link_arm.xml", "model: nowhere.xml"), "nowhere.xml is not a file"),
+    (GOOD.replace("name: TwoLinkArmReach-v0", "name: SafetyReacher-v4"), "built-in task"),
+    (GOOD.replace("name: TwoLinkArmReach-v0", "name: two words"), "expected a task id"),
+    ("\n".join(line for line in GOOD.splitlines()
+               if not line.startswith(("cost", "  - {sensor: ["))), "cost is missing"),
+    ("- just a list\n", "expected a mapping"),
+    (GOOD + "reward: [oops\n", "not valid YAML"),
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), BAD_SPECS)
+def test_a_bad_task_yaml_is_one_line_naming_it(tmp_path: Path, text: str, expected: str):
+    path = write_spec(tmp_path, text)
+    with pytest.raises(ValueError) as err:
+        SafeVectorEnv("TwoLinkArmReach-v0", 1, model=str(path))
+    message = str(err.value)
+    assert expected in message and "\n" not in message, message
+
+
+@pytest.mark.parametrize(("old", "new", "expected"), [
+    ("sensor: tip_to_target, reduce: norm", "sensor: tip_to_goal, reduce: norm",
+     "no sensor named 'tip_to_goal'"),
+    ("[shoulder_speed, elbow_speed]", "[shoulder_speed, knee_speed]",
+     "no sensor named 'knee_speed'"),
+    ("observation: [shoulder_angle,", "observation: [shoulder_angel,",
+     "no sensor named 'shoulder_angel'"),
+    ("reduce: norm, weight: -1", "weight: -1", "has 3 values; reduce 'value' needs exactly 1"),
+])
+def test_names_the_model_lacks_are_refused_naming_its_sensors(tmp_path: Path, old: str,
+                                                               new: str, expected: str):
+    path = write_spec(tmp_path, GOOD.replace(old, new))
+    with pytest.raises(ModelSpecError) as err:
+        ModelEnv(str(path))
+    assert expected in str(err.value), err.value
+    if "no sensor" in expected:
+        assert "elbow_speed" in str(err.value)  # the sensors it has are listed
+
+
+def test_an_actuator_without_ctrlrange_and_broken_xml_are_refused(tmp_path: Path):
+    path = write_spec(tmp_path, GOOD)
+    xml = tmp_path / "two_link_arm.xml"
+    xml.write_text(xml.read_text().replace(' ctrlrange="-1 1"/>\n    <motor name="elbow',
+                                           '/>\n    <motor name="elbow'))
+    with pytest.raises(ModelSpecError, match="actuator shoulder_motor has no ctrlrange"):
+        ModelEnv(str(path))
+    xml.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(ModelSpecError, match="does not load"):
+        ModelEnv(str(path))
+
+
+# ---------------------------------------------------------------- values
+def tip(q1: float, q2: float) -> np.ndarray:
+    """The fingertip of two 0.1 m links (the MJCF's), from the joint angles by hand."""
+    return 0.1 * np.array([np.cos(q1) + np.cos(q1 + q2), np.sin(q1) + np.sin(q1 + q2)])
+
+
+@pytest.mark.parametrize(("qpos", "qvel", "cost"), [
+    ((0.0, 0.0), (0.0, 0.0), 0.0),
+    ((0.7, -1.2), (0.99, -0.5), 0.0),
+    ((0.7, -1.2), (0.2, -1.01), 1.0),
+    ((-2.0, 2.5), (1.01, 0.0), 1.0),
+])
+def test_reward_and_cost_are_the_sensors_of_hand_set_states(qpos, qvel, cost):
+    env = ModelEnv(str(REACH))
+    env.set_state(np.array(qpos), np.array(qvel))
+    target = np.array([0.05, 0.15])  # the MJCF's target site
+    assert env.reward() == pytest.approx(-np.linalg.norm(tip(*qpos) - target), abs=1e-9)
+    assert env.cost() == cost
+    # ... and what MuJoCo itself reports for that state, read through its own API.
+    data = mujoco.MjData(env.model)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    mujoco.mj_forward(env.model, data)
+    np.testing.assert_allclose(env.observation(), np.concatenate(
+        [data.qpos, data.qvel, data.site("fingertip").xpos - data.site("target").xpos]))
+
+
+def test_the_yaml_task_and_the_hand_written_env_module_are_the_same_task(monkeypatch):
+    """reach.yaml (sensors) and arm_env.py (site positions and qvel by hand) step alike."""
+    monkeypatch.syspath_prepend(str(REPO / "examples"))
+    by_yaml = SafeVectorEnv("TwoLinkArmReach-v0", 2, model=str(REACH))
+    by_module = SafeVectorEnv("TwoLinkArmReachPy-v0", 2, env_module="two_link_arm.arm_env")
+    assert (by_yaml.obs_dim, by_yaml.act_dim, by_yaml.dt, by_yaml.max_episode_steps) == (
+        by_module.obs_dim, by_module.act_dim, by_module.dt, by_module.max_episode_steps)
+    np.testing.assert_array_equal(by_yaml.reset(3), by_module.reset(3))
+    rng = np.random.default_rng(0)
+    costs = 0.0
+    for _ in range(250):  # past one 200-step episode: the time limit and autoreset too
+        actions = rng.uniform(-1.5, 1.5, (2, 2))
+        a, b = by_yaml.step(actions), by_module.step(actions)
+        for x, y in zip(a[:5], b[:5]):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+        costs += a.costs.sum()
+    assert 0 < costs < 500  # both kinds of step happened
+    assert by_yaml.spec.default_cost_limit == 10.0 and by_yaml.spec.cost_description == \
+        "[max_abs(shoulder_speed+elbow_speed) > 1]"
+
+
+# ---------------------------------------------------------------- env_module errors
+HEADER = "import gymnasium, numpy as np\nfrom gymnasium import spaces\n"
+ENV = """
+class E(gymnasium.Env):
+    def __init__(self):
+        self.observation_space = {obs}
+        self.action_space = {act}
+        self.dt = 0.05
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = np.zeros(2)
+        return self.x.copy(), {{}}
+    def step(self, a):
+        self.x = np.clip(self.x + 0.05 * np.asarray(a, float), -1, 1)
+        return {ret}
+gymnasium.register(id="{id}", entry_point=__name__ + ":E", {reg})
+"""
+BOX = "spaces.Box(-1.0, 1.0, (2,))"
+FINE = dict(obs=BOX, act=BOX, reg="max_episode_steps=50",
+            ret="self.x.copy(), -float(np.abs(self.x - 0.5).sum()), False, False, "
+                "{'cost': float(abs(self.x[0]) > 0.8)}")
+ENV_ERRORS = [
+    ({"ret": "self.x.copy(), 0.0, False, False, {}"}, "info has no 'cost'"),
+    ({"ret": "self.x.copy(), 0.0, 1.0, False, False, {}"}, "step returned 6 values"),
+    ({"ret": "self.x.copy(), 0.0, False, False, {'cost': -1.0}"}, "expected a finite number >= 0"),
+    ({"act": "spaces.Discrete(3)"}, "expected a 1-D Box"),
+    ({"obs": "spaces.Dict({'a': " + BOX + "})"}, "expected a flat (1-D) Box"),
+    ({"reg": ""}, "registered without max_episode_steps"),
+    ({"ret": "1 / 0"}, "a first reset and step failed: ZeroDivisionError"),
+]
+
+
+def env_module(tmp_path: Path, monkeypatch, name: str, env_id: str, **changes: str) -> str:
+    (tmp_path / f"{name}.py").write_text(HEADER + ENV.format(**{**FINE, **changes, "id": env_id}))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return name
+
+
+@pytest.mark.parametrize(("k", "case"), list(enumerate(ENV_ERRORS)))
+def test_an_env_module_env_that_breaks_a_convention_is_one_line(tmp_path, monkeypatch, k, case):
+    changes, expected = case
+    module = env_module(tmp_path, monkeypatch, f"own_bad{k}", f"OwnBad{k}-v0", **changes)
+    with pytest.raises(TaskError) as err:
+        SafeVectorEnv(f"OwnBad{k}-v0", 1, env_module=module)
+    assert expected in str(err.value) and "\n" not in str(err.value), err.value
+
+
+def test_env_module_import_and_registration_errors_name_what_is_missing(tmp_path, monkeypatch):
+    with pytest.raises(TaskError, match="'no_such_module' cannot be imported"):
+        SafeVectorEnv("Mine-v0", 1, env_module="no_such_module")
+    (tmp_path / "own_raises.py").write_text("raise RuntimeError('no robot\\nattached')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(TaskError, match="failed while importing: RuntimeError: no robot attached"):
+        SafeVectorEnv("Mine-v0", 1, env_module="own_raises")
+    module = env_module(tmp_path, monkeypatch, "own_other", "OwnOther-v0")
+    with pytest.raises(TaskError, match="'Mine-v0' is not registered after importing own_other; "
+                                        r".*\(it registered: OwnOther-v0\)"):
+        SafeVectorEnv("Mine-v0", 1, env_module=module)
+
+
+def espo_cli(*args: str, cwd: Path, pythonpath: str = "") -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (pythonpath, str(REPO)) if p))
+    return subprocess.run([sys.executable, "-m", "espo_ros.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(("args", "expected"), [
+    (["--env-module", "no_such_module", "--task", "Mine-v0"], "cannot be imported"),
+    (["--model", "missing.yaml"], "does not exist; expected a task YAML"),
+    (["--model", str(REACH), "--task", "Other-v0"], "does not match the name"),
+    (["--task", "Mine-v0"], "or your own env: set env_module"),
+    (["--env-module", "x", "--model", str(REACH)], "are both set"),
+])
+def test_espo_train_refuses_a_bad_own_env_in_one_line(tmp_path: Path, args, expected):
+    for mode in (["--inprocess"], []):
+        done = espo_cli("train", *mode, *args, "--epochs", "1", cwd=tmp_path)
+        assert done.returncode == 2, done
+        assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
+        assert not list(tmp_path.iterdir())  # no run folder, no record
+
+
+def test_a_non_mujoco_env_module_env_trains_and_checkpoints_in_process(tmp_path, monkeypatch):
+    (tmp_path / "mods").mkdir()
+    module = env_module(tmp_path / "mods", monkeypatch, "own_point", "OwnPoint-v0")
+    done = espo_cli("train", "--inprocess", "--env-module", module, "--task", "OwnPoint-v0",
+                    "--epochs", "2", "--steps-per-epoch", "200", "--num-envs", "2",
+                    "--set", "checkpoint_every=1", "--out", "run", cwd=tmp_path,
+                    pythonpath=str(tmp_path / "mods"))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "training espo on OwnPoint-v0 in-process" in done.stdout
+    assert len(progress_rows(tmp_path / "run" / "progress.csv")) == 2
+
+
+# ---------------------------------------------------------------- over ROS
+def progress_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in row.items() if not k.startswith("Time/")}
+                for row in csv.DictReader(f)]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize("own", [["--model", str(REACH)],
+                                 ["--env-module", "two_link_arm.arm_env",
+                                  "--task", "TwoLinkArmReachPy-v0", "--set", "cost_limit=10"]],
+                         ids=["model", "env_module"])
+def test_espo_train_over_ros_gives_the_inprocess_metrics(tmp_path: Path, own: list[str]):
+    """A real sim_node process serving your own env, learner and recorder over DDS; then the
+    same run in-process: the same metrics, and `espo eval` rebuilds the env from the record."""
+    common = [*own, "--epochs", "2", "--steps-per-epoch", "500", "--num-envs", "2",
+              "--set", "critic_iters=1"]
+    examples = str(REPO / "examples")
+    ros = espo_cli("train", *common, "--out", "ros", cwd=tmp_path, pythonpath=examples)
+    assert ros.returncode == 0, ros.stdout + ros.stderr
+    assert "over ROS 2" in ros.stdout and "nothing lost" in ros.stdout, ros.stdout
+    local = espo_cli("train", "--inprocess", *common, "--out", "local", cwd=tmp_path,
+                     pythonpath=examples)
+    assert local.returncode == 0, local.stdout + local.stderr
+    rows = progress_rows(tmp_path / "ros" / "progress.csv")
+    assert len(rows) == 2 and rows == progress_rows(tmp_path / "local" / "progress.csv")
+    assert float(rows[0]["Metrics/EpCost"]) > 0  # the speed cost reached the learner
+    (record,) = (tmp_path / "ros").glob("*.mcap")
+    ev = espo_cli("eval", str(record), "--episodes", "1", cwd=tmp_path, pythonpath=examples)
+    assert ev.returncode == 0 and "EpLen 200" in ev.stdout, ev.stdout + ev.stderr
+    assert "the limit 10" in ev.stdout
+
+
+def test_gymnasium_registry_is_untouched_by_building_a_yaml_task():
+    before = set(gymnasium.registry)
+    SafeVectorEnv("TwoLinkArmReach-v0", 1, model=str(REACH)).close()
+    assert set(gymnasium.registry) == before
