@@ -95,7 +95,7 @@ class SimLifecycle(LifecycleNode):
         try:
             p = self._params_once()
             signer = Signer.from_key_file(p.key_file)  # read again: it may have been fixed
-            env = SafeVectorEnv(p.task, p.num_envs, p.env_index_offset)
+            env = SafeVectorEnv(p.task, p.num_envs, p.env_index_offset, p.env_module, p.model)
         except (ValueError, OSError) as err:
             self.failure = " ".join(str(err).split())
             if not self.get_parameter("autostart").value:  # else main prints one line

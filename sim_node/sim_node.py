@@ -36,7 +36,8 @@ from espo_ros.contract import (
     RESET_TYPE,
     SEED_MAX,
 )
-from espo_ros.envs.tasks import TASKS, task_spec
+from espo_ros.envs.custom import task_problem
+from espo_ros.envs.tasks import TASKS
 from espo_ros.protocol import (
     COMMAND_SIGNED,
     NO_SESSION,
@@ -60,6 +61,8 @@ class SimParams:
     idle_timeout: float
     key_file: str
     lease_timeout: float
+    env_module: str = ""  # your own env (docs/own-robot.md): the module registering task
+    model: str = ""  # or your own MuJoCo model's task YAML
 
 
 class SimNode(SimLifecycle):
@@ -88,9 +91,15 @@ class SimNode(SimLifecycle):
         lease = declare_seconds(self, "lease_timeout", 10.0, "seconds without a message of "
                                 "its session before a lease ends and another learner may "
                                 "open one", 0.0, 1e9)
-        task_spec(task)  # unknown task: fail now, with the known names
+        env_module = declare("env_module", "", "your own env: the module that registers task "
+                             "(a Gymnasium id with info['cost']; empty: a built-in task)")
+        model = declare("model", "", "your own MuJoCo model: its task YAML (reward and cost "
+                        "from named sensors; task must be its name)")
+        problem = task_problem(task, env_module, model)  # fail now, naming what is expected
+        if problem is not None:
+            raise ValueError(problem)
         return SimParams(task, int(num_envs), int(seed), int(offset), bool(clock),
-                         float(idle), str(key_file), float(lease))
+                         float(idle), str(key_file), float(lease), env_module, model)
 
     # ---------------------------------------------------------------- messages
     def publish_spec(self) -> None:
@@ -229,7 +238,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "sim_node", __doc__, [
             "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout",
-            "key_file", "lease_timeout", "autostart"]):
+            "key_file", "lease_timeout", "autostart", "env_module", "model"]):
         return EXIT_OK
     rclpy.init(args=argv)
     code = EXIT_OK

@@ -261,7 +261,7 @@ def test_espo_train_over_ros_gives_the_inprocess_metrics(tmp_path: Path, own: li
     assert local.returncode == 0, local.stdout + local.stderr
     rows = progress_rows(tmp_path / "ros" / "progress.csv")
     assert len(rows) == 2 and rows == progress_rows(tmp_path / "local" / "progress.csv")
-    assert float(rows[0]["Metrics/EpCost"]) > 0  # the speed cost reached the learner
+    assert float(rows[-1]["Metrics/EpCost"]) > 0  # a 200-step episode ended in update 2
     (record,) = (tmp_path / "ros").glob("*.mcap")
     ev = espo_cli("eval", str(record), "--episodes", "1", cwd=tmp_path, pythonpath=examples)
     assert ev.returncode == 0 and "EpLen 200" in ev.stdout, ev.stdout + ev.stderr
