@@ -185,9 +185,10 @@ def test_a_bad_parameter_fails_configure_with_the_reason(procs, ros_node, tmp_pa
     for _ in range(2):  # read-only parameters: every configure fails alike
         assert not task.transition(Transition.TRANSITION_CONFIGURE)
         assert task.state() == UNCONFIGURED
-    bad_task.wait_for("configure failed: unknown task 'NoSuchTask-v0'; known tasks: "
-                      "SafetyHopperVelocity-v1", 10)
-    task.wait_diag("configure failed: unknown task 'NoSuchTask-v0'")
+    bad_task.wait_for("configure failed: ", 10)
+    failed = [ln for ln in bad_task.lines if "configure failed: " in ln]
+    assert "'NoSuchTask-v0'" in failed[0] and "SafetyHopperVelocity-v1" in failed[0], failed
+    task.wait_diag(failed[0].split("]: ", 1)[1])  # the same reason on /diagnostics
     assert not task.has_reset_service() and task.count("pub", "sim/spec") == 0
     # The key file is read at each configure: once it is there, configure succeeds.
     assert not keyed.transition(Transition.TRANSITION_CONFIGURE)
