@@ -237,7 +237,8 @@ def test_espo_train_passes_ctrl_c_on_and_shuts_down_cleanly(tmp_path: Path) -> N
     output = "".join(seen) + rest
     assert proc.returncode == 130, output
     assert "Traceback" not in output, output
-    info = inspect(tmp_path / "run.mcap")
+    info = inspect(out / "run_0.mcap")  # inside the run folder, a rosbag2 bag
+    assert (out / "metadata.yaml").is_file()  # written as the recorder finished
     assert info.complete  # the recorder finished its file on SIGINT
     assert info.topics["/espo/learner/stats"].message_count >= 2
     assert len(read_progress(out / "progress.csv")) >= 2
