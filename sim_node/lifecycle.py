@@ -155,8 +155,10 @@ class SimLifecycle(LifecycleNode):
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
         self._free()
-        # A moment later, so that the ChangeState answer goes out before the node is gone.
-        self.create_timer(0.2, lambda: self.finished.done() or self.finished.set_result(True))
+        # A moment later, so that the ChangeState answer goes out before the node is gone;
+        # on the steady clock: with use_sim_time the ROS clock is /clock, now standing still.
+        self.create_timer(0.2, lambda: self.finished.done() or self.finished.set_result(True),
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
         return super().on_shutdown(state)
 
     def on_error(self, state: State) -> TransitionCallbackReturn:

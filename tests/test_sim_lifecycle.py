@@ -203,3 +203,15 @@ def test_a_bad_parameter_fails_configure_with_the_reason(procs, ros_node, tmp_pa
     assert no_key.popen.returncode == 0, no_key.output
     for proc in (bad_task, no_key):
         assert "Traceback" not in proc.output
+
+
+def test_shutdown_ends_the_process_under_sim_time(procs, ros_node) -> None:
+    """With use_sim_time the node's ROS clock is /clock, which stands still once the sim
+    stops stepping: the exit after shutdown must not wait on it."""
+    from lifecycle_msgs.msg import Transition
+
+    sim = procs(sim_cmd("/t_simlc_simtime", "use_sim_time:=true"))
+    m = Managed(ros_node, "/t_simlc_simtime")
+    assert m.transition(Transition.TRANSITION_CONFIGURE) and m.state() == INACTIVE
+    assert m.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+    assert sim.wait(timeout=20) == 0, sim.output
