@@ -338,3 +338,34 @@ def test_ros_mode_recorder_writes_the_bag_and_replay_takes_the_folder(tmp_path, 
     while len(got) < len(expected) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert got == expected and expected
+
+
+def test_a_killed_resumption_is_the_folder_s_newest_record(tmp_path):
+    """metadata.yaml lists RUN_0 (finished) but the resumed run's recorder died in RUN_1:
+    the folder means RUN_1 (INCOMPLETE, the recover command named), never RUN_0 again."""
+    from espo_ros.record.bag import finish_record
+    from espo_ros.record.qos import qos_profile_yaml
+    from espo_ros.record.writer import RunRecorder
+
+    out = tmp_path / "run"
+    out.mkdir()
+    first = RunRecorder(out / "run_0.mcap")
+    cid = first.add_channel("/clock", "rosgraph_msgs/msg/Clock", qos_profile_yaml(),
+                            definition="builtin_interfaces/Time clock")
+    first.write(cid, b"\x00\x01\x00\x00" + bytes(8), 1, 1)
+    finish_record(first)
+    meta = yaml.safe_load((out / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == ["run_0.mcap"]
+    killed = out / "run_1.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(killed)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "flushed\n"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    assert resolve_record(out) == killed
+    info = espo("info", str(out))
+    assert info.returncode == 1, info.stdout
+    assert f"espo recover {killed} -o FIXED.mcap" in info.stdout

@@ -70,13 +70,16 @@ def _listed_files(folder: Path) -> list[Path]:
 
 def resolve_record(path: str | os.PathLike[str]) -> Path:
     """The record a command reads: ``path`` itself for a file; for a run folder (a bag
-    directory) its newest record: the last file metadata.yaml lists, else the last
-    ``<folder>_N.mcap`` (the file of a recorder that died before writing metadata.yaml),
+    directory) its newest record: the highest ``<folder>_N.mcap`` when metadata.yaml does
+    not list it (a recorder, maybe of a resumed run, that died before writing
+    metadata.yaml), else the last file metadata.yaml lists (a bag folder renamed since),
     else the folder's only .mcap. A folder with none is refused in one line."""
     p = Path(path)
     if not p.is_dir():
         return p
-    files = _listed_files(p) or bag_files(p)
+    listed, found = _listed_files(p), bag_files(p)
+    unlisted = found and found[-1].resolve() not in {q.resolve() for q in listed}
+    files = [found[-1]] if unlisted else listed or found
     if not files:
         others = sorted(q for q in p.glob("*.mcap") if q.is_file())
         files = others if len(others) == 1 else []
