@@ -352,6 +352,9 @@ def build_config(task: str | None = None, config_file: str | Path | None = None,
             values[key] = _coerce(key, value)
     values["task"] = chosen_task
     values["preset"] = str(preset) if preset else ""
+    if isinstance(values.get("model"), str) and values["model"]:
+        # Absolute, from wherever it was given: the run's config rebuilds the env anywhere.
+        values["model"] = str(Path(values["model"]).resolve())
     cfg = validate(TrainConfig(**values))
     # A task without a preset still gets its own default limit (safe-tasks.md, task YAML).
     return cfg if "cost_limit" in values else dataclasses.replace(

@@ -272,3 +272,23 @@ def test_gymnasium_registry_is_untouched_by_building_a_yaml_task():
     before = set(gymnasium.registry)
     SafeVectorEnv("TwoLinkArmReach-v0", 1, model=str(REACH)).close()
     assert set(gymnasium.registry) == before
+
+
+@pytest.mark.parametrize("layer", ["overrides", "config_file"])
+def test_a_relative_model_setting_is_kept_absolute(tmp_path, monkeypatch, layer):
+    """`--set model=`, a config file's `model:` and the learner's `-p model:=` name the YAML
+    relative to where they run; the run's config keeps it absolute, so `espo eval` and
+    `--resume` rebuild the env from any directory."""
+    from espo_ros.config import build_config
+
+    monkeypatch.chdir(REPO)
+    relative = "examples/two_link_arm/reach.yaml"
+    if layer == "overrides":
+        cfg = build_config(overrides={"model": relative})
+    else:
+        (tmp_path / "train.yaml").write_text(f"model: {relative}\nepochs: 2\n")
+        cfg = build_config(config_file=tmp_path / "train.yaml")
+    assert cfg.model == str(ARM / "reach.yaml")
+    monkeypatch.chdir(tmp_path)
+    stored = {k: v for k, v in cfg.to_dict().items() if k != "preset"}  # as stored_config
+    assert build_config(overrides=stored).model == cfg.model
