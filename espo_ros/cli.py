@@ -23,7 +23,7 @@ from espo_ros.record.bag import resolve_record
 from espo_ros.record.reader import check_input_file, inspect, recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
-from espo_ros.run.signals import Terminated
+from espo_ros.run.signals import Terminated, take_sigint
 
 
 def add_train_options(parser: argparse.ArgumentParser) -> None:
@@ -270,6 +270,7 @@ def one_line(err: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    take_sigint()  # Ctrl-C stops a run even when started in a script's background
     parser = build_parser()
     args = parser.parse_args(argv)
     register_tasks()  # gymnasium.make("SafetyHopperVelocity-v1") works in what this runs

@@ -57,6 +57,7 @@ from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeou
 from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 from espo_ros.run.folder import RunFolder, default_run_name
 from espo_ros.run.session import run_training
+from espo_ros.run.signals import take_sigint
 
 
 class LearnerNode(Node):
@@ -258,6 +259,7 @@ def main(args: list[str] | None = None) -> int:
     # is a requested stop: exit 0, as ROS nodes do under ros2 run / ros2 launch.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    take_sigint()  # also when inherited as ignored (a launch started in a script's background)
     node = None
     spinner = None
     executor = None
