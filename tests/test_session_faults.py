@@ -296,7 +296,7 @@ def test_replay_of_another_run_into_a_live_run_changes_nothing(procs, reference,
          "--steps-per-epoch", "200", "--num-envs", "2", "--seed", "3", "--set",
          "critic_iters=1", "--out", str(other)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
-    record = tmp_path / "other.mcap"  # beside its run folder
+    record = other  # the run folder (a rosbag2 bag): replay takes its newest record
     key = write_key_file(tmp_path / "run.key")
     ns = "/espo"  # the record's namespace
     the_sim = sim(procs, ns, key)
