@@ -1,7 +1,8 @@
 """ros2 launch espo_ros train.launch.py: sim node, learner and recorder, as `espo train` does.
 
     ros2 launch espo_ros train.launch.py task:=SafetyHopperVelocity-v1 algo:=espo \
-        num_envs:=16 epochs:=500 seed:=0 record:=true output:=runs/hopper.mcap
+        num_envs:=16 epochs:=500 seed:=0 record:=true \
+        run_dir:=runs/hopper output:=runs/hopper/hopper_0.mcap
 
 All three nodes in one namespace (namespace:=/espo by default; every topic follows it, and
 the learner and the recorder find the sim in their own namespace); add more sim nodes in
@@ -35,7 +36,9 @@ ARGS = {
     "seed": ("0", "seed of policy and envs"),
     "run_dir": ("runs/launch", "run folder (progress.csv, checkpoints)"),
     "record": ("true", "record the run to MCAP with recorder_node"),
-    "output": ("runs/launch.mcap", "MCAP file of the recorder"),
+    # Inside run_dir, named as rosbag2 names its files: the run folder is then a bag too
+    # (metadata.yaml beside it), as with `espo train`.
+    "output": ("runs/launch/launch_0.mcap", "MCAP file of the recorder (RUN_DIR/NAME_0.mcap)"),
 }
 
 

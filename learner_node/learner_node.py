@@ -118,8 +118,14 @@ class LearnerNode(Node):
                 given[name] = self.param(name)
         config_file = self.param("config_file") or None
         file_task = task_of_config_file(config_file) if config_file else None
-        # Bad values fail here, in one line, not after the connect timeout.
-        build_config(given.get("task") or file_task or DEFAULT_TASK, config_file, given)
+        # Bad values fail here, in one line, not after the connect timeout. With no task
+        # named, a model names its own (None lets build_config read it from the YAML), and
+        # an env_module's id comes from the sims: the other settings are checked now.
+        early = dict(given)
+        task = given.get("task") or file_task
+        if task is None and early.get("env_module"):
+            del early["env_module"]
+        build_config(task or (None if early.get("model") else DEFAULT_TASK), config_file, early)
         return given, file_task
 
     def configure(self, sim_task: str, sim_num_envs: int) -> TrainConfig:

@@ -74,7 +74,8 @@ class SimLifecycle(LifecycleNode):
         if self.get_parameter("autostart").value:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ValueError(self.failure or "configure failed")
-            self.trigger_activate()
+            if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                raise ValueError("activate failed (see the log above)")
 
     # ------------------------------------------------------------------ lifecycle
     def _params_once(self) -> SimParams:
@@ -96,8 +97,11 @@ class SimLifecycle(LifecycleNode):
             p = self._params_once()
             signer = Signer.from_key_file(p.key_file)  # read again: it may have been fixed
             env = SafeVectorEnv(p.task, p.num_envs, p.env_index_offset, p.env_module, p.model)
-        except (ValueError, OSError) as err:
-            self.failure = " ".join(str(err).split())
+        except Exception as err:  # noqa: BLE001 - a user's env module may raise anything
+            # rclpy turns an escaping exception into ERROR with no word of why: say it here.
+            text = " ".join(str(err).split())
+            self.failure = (text if isinstance(err, (ValueError, OSError))
+                            else f"{type(err).__name__}: {text}")
             if not self.get_parameter("autostart").value:  # else main prints one line
                 self.get_logger().error(f"configure failed: {self.failure}")
             self.diag_pub.publish(diagnostic_msg(

@@ -14,6 +14,7 @@ import gymnasium
 import mujoco
 import numpy as np
 import pytest
+from conftest import node_executable
 
 from espo_ros.envs.custom import TaskError
 from espo_ros.envs.model_env import ModelEnv
@@ -292,3 +293,22 @@ def test_a_relative_model_setting_is_kept_absolute(tmp_path, monkeypatch, layer)
     monkeypatch.chdir(tmp_path)
     stored = {k: v for k, v in cfg.to_dict().items() if k != "preset"}  # as stored_config
     assert build_config(overrides=stored).model == cfg.model
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("params, expected", [
+    # A model names its task: the learner's early check takes it, then waits for sims.
+    (["-p", f"model:={REACH}"], (3, "no EnvSpec")),
+    # An env_module's id comes from the sims: no early refusal of the default task.
+    (["-p", "env_module:=two_link_arm.arm_env"], (3, "no EnvSpec")),
+    # A real conflict is still refused before any wait.
+    (["-p", "task:=SafetyHopperVelocity-v1", "-p", f"model:={REACH}"], (2, "does not match")),
+])
+def test_the_learner_takes_an_own_task_without_task_given(tmp_path, params, expected):
+    done = subprocess.run([node_executable("learner_node"), "--ros-args", "-r",
+                           "__ns:=/t_owntask", "-p", "connect_timeout:=1.0",
+                           "-p", f"run_dir:={tmp_path / 'run'}", *params],
+                          capture_output=True, text=True, timeout=120)
+    code, text = expected
+    assert done.returncode == code, done.stdout + done.stderr
+    assert text in done.stdout + done.stderr
