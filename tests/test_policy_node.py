@@ -32,9 +32,8 @@ def record(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("policy") / "run"
     assert espo(["train", "--inprocess", "--task", TASK, "--epochs", "2",
                  "--steps-per-epoch", "800", "--num-envs", "4", "--out", str(out)]) == 0
-    # Beside the run folder today; inside it once runs are rosbag2 folders.
-    found = sorted(out.parent.glob("*.mcap")) + sorted(out.glob("*.mcap"))
-    assert found, list(out.parent.iterdir())
+    found = sorted(out.glob("*.mcap"))  # inside the run folder (a rosbag2 bag)
+    assert found, list(out.iterdir())
     return found[0]
 
 
@@ -61,6 +60,24 @@ def test_watchdog_and_joint_layout() -> None:
     assert "no velocity of 'a'" in layout.extract(["b", "a"], ([1.0, 2.0], [3.0], []))[1]
     with pytest.raises(ValueError, match="JOINT/FIELD"):
         parse_layout([], [], ["a/speed"])
+
+
+def test_a_run_folder_gives_its_checkpoint_or_for_an_epoch_its_record(record, tmp_path):
+    from espo_ros.algo.checkpoint import CheckpointError
+    from espo_ros.deploy.policy import read_policy
+
+    folder = record.parent
+    assert read_policy(folder)[2].startswith(str(folder / "checkpoint.safetensors"))
+    tensors, meta, source = read_policy(folder, epoch=1)  # a chosen epoch: the record's
+    assert source.startswith(str(record)) and source.endswith("epoch 1")
+    (tmp_path / "bare").mkdir()
+    bag = tmp_path / "bare" / "bare_0.mcap"  # a bag folder with no checkpoint: its record
+    bag.write_bytes(record.read_bytes())
+    assert read_policy(bag.parent)[2].endswith("epoch 2")
+    with pytest.raises(CheckpointError, match="without checkpoint.safetensors or a record"):
+        read_policy(tmp_path / "bare" / "..")  # tmp_path: neither
+    with pytest.raises(CheckpointError, match="needs a record"):
+        read_policy(folder / "checkpoint.safetensors", epoch=1)
 
 
 def test_observation_cost_is_the_tasks_velocity_cost() -> None:

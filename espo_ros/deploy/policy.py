@@ -23,6 +23,7 @@ from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer
 from espo_ros.config import TrainConfig
 from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.tasks import make_safe_env
+from espo_ros.record.bag import resolve_record
 from espo_ros.record.reader import RecordError, require_complete
 from espo_ros.run.evaluate import stored_config
 
@@ -63,15 +64,20 @@ def read_policy(path: str | Path, epoch: int = LAST
                 ) -> tuple[dict[str, torch.Tensor], dict, str]:
     """(tensors, metadata, a description of where they came from) for ``path``.
 
-    ``path``: a record (``.mcap``), a checkpoint file, or a run folder (its
-    ``checkpoint.safetensors``). ``epoch`` chooses a record's PolicyCheckpoint.
+    ``path``: a record (``.mcap``), a checkpoint file, or a run folder: its
+    ``checkpoint.safetensors``, or its record (the folder is a rosbag2 bag) for a chosen
+    ``epoch`` or when it has no checkpoint. ``epoch`` chooses a record's PolicyCheckpoint.
     """
     path = Path(path)
     if path.is_dir():
-        path = path / "checkpoint.safetensors"
-        if not path.is_file():
-            raise CheckpointError(f"{path.parent} is a folder without checkpoint.safetensors; "
-                                  "expected a run folder, a checkpoint or a record (.mcap)")
+        folder, path = path, path / "checkpoint.safetensors"
+        if epoch != LAST or not path.is_file():
+            try:
+                path = resolve_record(folder)
+            except RecordError:
+                raise CheckpointError(
+                    f"{folder} is a folder without checkpoint.safetensors or a record; "
+                    "expected a run folder, a checkpoint or a record (.mcap)") from None
     if not path.exists():
         raise CheckpointError(f"{path} does not exist; expected a checkpoint "
                               "(.safetensors) or a record (.mcap)")
