@@ -312,3 +312,17 @@ def test_the_learner_takes_an_own_task_without_task_given(tmp_path, params, expe
     code, text = expected
     assert done.returncode == code, done.stdout + done.stderr
     assert text in done.stdout + done.stderr
+
+
+def test_resume_refuses_another_own_env_but_takes_a_checkpoint_from_before_them():
+    from espo_ros.algo.state import check_resumable
+    from espo_ros.config import ConfigError
+
+    base = {"task": "TwoLinkArmReach-v0", "algo": "espo", "model": "/a/reach.yaml",
+            "env_module": ""}
+    with pytest.raises(ConfigError, match="model '/a/reach.yaml' in the checkpoint"):
+        check_resumable(base, {**base, "model": "/b/reach.yaml"})
+    with pytest.raises(ConfigError, match="env_module '' in the checkpoint"):
+        check_resumable(base, {**base, "env_module": "mine.envs"})
+    older = {"task": "SafetyHopperVelocity-v1", "algo": "espo"}  # no env_module/model keys
+    check_resumable(older, {**older, "env_module": "", "model": ""})

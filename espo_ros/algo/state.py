@@ -44,7 +44,7 @@ __all__ = ["FIXED_ON_RESUME", "FORMAT", "changed_settings", "check_resumable", "
            "trainer_state"]
 
 FIXED_ON_RESUME = ("task", "algo", "hidden_sizes", "activation", "num_envs", "obs_normalize",
-                   "seed", "log_std_init", "lagrange_init")
+                   "seed", "log_std_init", "lagrange_init", "env_module", "model")
 """Settings a resumed run must share with its checkpoint: the tensors' shapes, the problem,
 the algorithm's parts, the saved envs and random streams, and initial values (which a resumed
 run never uses, so a change would be silently ignored)."""
@@ -117,8 +117,9 @@ def changed_settings(stored: dict[str, Any], config: dict[str, Any]) -> dict[str
 
 def check_resumable(stored: dict[str, Any], config: dict[str, Any]) -> None:
     """Refuses, in one line naming each setting and both values, a change of a fixed one."""
+    # (None, ""): a setting older checkpoints predate, at its empty default (env_module, model).
     fixed = {k: v for k, v in changed_settings(stored, config).items()
-             if k in FIXED_ON_RESUME}
+             if k in FIXED_ON_RESUME and v != (None, "")}
     if fixed:
         diffs = ", ".join(f"{k} {a!r} in the checkpoint, {b!r} now" for k, (a, b) in fixed.items())
         raise ConfigError(
