@@ -217,7 +217,7 @@ def test_recorded_inprocess_run_imports_no_rclpy_and_decodes(tmp_path: Path, enc
          "--steps-per-epoch", "400", "--num-envs", "4", "--set", "critic_iters=1",
          "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
-    path = tmp_path / "run.mcap"
+    path = out / "run_0.mcap"  # inside the run folder (a rosbag2 bag)
     per_topic: dict[str, list] = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
