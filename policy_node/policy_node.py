@@ -266,9 +266,13 @@ def main(args: list[str] | None = None) -> int:
     except ParameterException as err:  # a -p value rclpy refuses (type, range)
         print(f"policy_node: error: {parameter_error(err)}", file=sys.stderr)
         code = EXIT_USAGE
-    except _rclpy.RCLError as err:  # --ros-args rcl cannot parse (a -p value's YAML)
-        print(f"policy_node: error: {' '.join(str(err).split())}", file=sys.stderr)
-        code = EXIT_USAGE
+    except _rclpy.RCLError as err:
+        # A stop signal can shut the context down between spin's ok() check and its wait
+        # set ("the given context is not valid"): the stop. Else --ros-args rcl cannot
+        # parse (a -p value's YAML).
+        if node is None or rclpy.ok():
+            print(f"policy_node: error: {' '.join(str(err).split())}", file=sys.stderr)
+            code = EXIT_USAGE
     finally:
         if node is not None:
             node.destroy_node()

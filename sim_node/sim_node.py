@@ -256,6 +256,11 @@ def main(args: list[str] | None = None) -> int:
     except ParameterException as err:  # a -p value rclpy refuses (type, range)
         print(f"sim_node: error: {parameter_error(err)}", file=sys.stderr)
         code = EXIT_USAGE
+    except Exception:
+        # A stop signal can shut the context down between spin's ok() check and its wait
+        # set (RCLError "the given context is not valid"): that is the stop, not a crash.
+        if node is None or rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
