@@ -73,6 +73,19 @@ class Proc:
                 self.popen.wait(timeout=5)
 
 
+def call_service(client, request, timeout: float = 30.0, what: str | None = None):
+    """One call of an rclpy client spun elsewhere (the ros_node fixture): the service must
+    appear and answer within ``timeout``, else the test fails naming it."""
+    what = what or client.srv_name
+    assert client.wait_for_service(timeout_sec=timeout), f"{what}: no service in {timeout} s"
+    future = client.call_async(request)
+    deadline = time.monotonic() + timeout
+    while not future.done():
+        assert time.monotonic() < deadline, f"{what} did not answer"
+        time.sleep(0.005)
+    return future.result()
+
+
 @pytest.fixture
 def procs():
     """Start processes with procs(cmd); all are stopped at the end of the test."""

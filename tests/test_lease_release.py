@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Proc, node_executable
+from conftest import Proc, call_service, node_executable
 
 from espo_ros.protocol import NO_SESSION, write_key_file
 
@@ -65,13 +65,7 @@ def call(node, ns: str, request, timeout: float = 5.0):
 
     client = node.create_client(Reset, f"{ns}/sim/reset")
     try:
-        assert client.wait_for_service(timeout_sec=timeout)
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            assert time.monotonic() < deadline, f"{ns} did not answer the reset call"
-            time.sleep(0.005)
-        return future.result()
+        return call_service(client, request, timeout, what=f"{ns}'s reset call")
     finally:
         node.destroy_client(client)
 

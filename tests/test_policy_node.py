@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import node_executable
+from conftest import call_service, node_executable
 
 from espo_ros.deploy.joints import JointLayout, parse_layout, sim_joints, sim_layout
 from espo_ros.deploy.safety import ERROR, OK, WARN, SafetyMonitor, Watchdog, observation_cost
@@ -125,13 +125,7 @@ class Client:
         self.diags.extend(s for s in msg.status if s.name.startswith(f"{self.ns}/policy_node"))
 
     def call(self, client, request, timeout: float = 60.0):
-        assert client.wait_for_service(timeout_sec=timeout), client.srv_name
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            assert time.monotonic() < deadline, f"{client.srv_name} did not answer"
-            time.sleep(0.01)
-        return future.result()
+        return call_service(client, request, timeout)
 
     def transition(self, transition_id: int) -> bool:
         from lifecycle_msgs.msg import Transition

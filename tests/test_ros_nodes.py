@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import call_service, node_executable
 
 pytestmark = pytest.mark.ros  # every test starts nodes or talks over DDS
 
@@ -118,14 +118,8 @@ def call_reset(node, ns: str, seed: int, session: int):
     from espo_msgs.srv import Reset
 
     client = node.create_client(Reset, f"{ns}/sim/reset")
-    assert client.wait_for_service(timeout_sec=20)
-    future = client.call_async(Reset.Request(seed=seed, session_id=session,
-                                             learner_id="/test/probe"))
-    deadline = time.monotonic() + 20
-    while not future.done():
-        assert time.monotonic() < deadline, "no answer to reset"
-        time.sleep(0.01)
-    return future.result()
+    return call_service(client, Reset.Request(seed=seed, session_id=session,
+                                              learner_id="/test/probe"), 20, "reset")
 
 
 def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_path) -> None:

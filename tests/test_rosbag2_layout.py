@@ -287,13 +287,8 @@ time.sleep(600)
 """
 
 
-def test_recorder_killed_before_finishing_leaves_a_readable_file_and_no_metadata(tmp_path):
-    """rosbag2's own writer writes metadata.yaml on close too; after a kill -9 the folder has
-    the flushed .mcap only: espo reads the folder (INCOMPLETE, naming the recover command),
-    and what `ros2 bag reindex` would rebuild comes from a scan of the file."""
-    out = tmp_path / "run"
-    out.mkdir()
-    path = out / "run_0.mcap"
+def write_and_kill(path: Path) -> None:
+    """A writer that flushed 50 /clock messages to ``path``, then killed with SIGKILL."""
     proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(path)],
                             stdout=subprocess.PIPE, text=True)
     try:
@@ -302,6 +297,16 @@ def test_recorder_killed_before_finishing_leaves_a_readable_file_and_no_metadata
         proc.wait(timeout=30)
     finally:
         proc.kill()
+
+
+def test_recorder_killed_before_finishing_leaves_a_readable_file_and_no_metadata(tmp_path):
+    """rosbag2's own writer writes metadata.yaml on close too; after a kill -9 the folder has
+    the flushed .mcap only: espo reads the folder (INCOMPLETE, naming the recover command),
+    and what `ros2 bag reindex` would rebuild comes from a scan of the file."""
+    out = tmp_path / "run"
+    out.mkdir()
+    path = out / "run_0.mcap"
+    write_and_kill(path)
     assert not (out / METADATA_FILE).exists()
     info = espo("info", str(out))
     assert info.returncode == 1
@@ -357,14 +362,7 @@ def test_a_killed_resumption_is_the_folder_s_newest_record(tmp_path):
     meta = yaml.safe_load((out / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
     assert meta["relative_file_paths"] == ["run_0.mcap"]
     killed = out / "run_1.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(killed)],
-                            stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline() == "flushed\n"
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        proc.kill()
+    write_and_kill(killed)
     assert resolve_record(out) == killed
     info = espo("info", str(out))
     assert info.returncode == 1, info.stdout

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import node_executable
+from conftest import call_service, node_executable
 
 from espo_ros.protocol import write_key_file
 
@@ -36,16 +36,6 @@ def wait_until(predicate, timeout: float, what: str) -> None:
     while not predicate():
         assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
         time.sleep(0.05)
-
-
-def call(client, request, timeout: float = 30.0):
-    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
-    future = client.call_async(request)
-    deadline = time.monotonic() + timeout
-    while not future.done():
-        assert time.monotonic() < deadline, f"{client.srv_name} did not answer"
-        time.sleep(0.01)
-    return future.result()
 
 
 class Managed:
@@ -74,18 +64,18 @@ class Managed:
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
-        return call(self.change, ChangeState.Request(
+        return call_service(self.change, ChangeState.Request(
             transition=Transition(id=transition_id))).success
 
     def state(self) -> int:
         from lifecycle_msgs.srv import GetState
 
-        return call(self.get, GetState.Request()).current_state.id
+        return call_service(self.get, GetState.Request()).current_state.id
 
     def reset(self, seed: int = 0):
         from espo_msgs.srv import Reset
 
-        return call(self.reset_client, Reset.Request(seed=seed, session_id=12345,
+        return call_service(self.reset_client, Reset.Request(seed=seed, session_id=12345,
                                                      learner_id="/probe"))
 
     def count(self, kind: str, topic: str) -> int:
