@@ -52,6 +52,78 @@ class Critic(nn.Module):
         return self.net(obs).squeeze(-1)
 
 
+def add_l2_grad(params: list[torch.Tensor], coef: float) -> None:
+    """Adds the gradient of ``coef * sum(|p|^2)`` to every ``p.grad``: coef * (2 p), what
+    autograd's pow backward adds for that term (2 p is exact; the products and the one sum
+    into p.grad are the same roundings), without building the term's graph."""
+    with torch.no_grad():
+        twice = torch._foreach_mul(params, 2.0)
+        torch._foreach_mul_(twice, coef)
+        torch._foreach_add_([p.grad for p in params], twice)
+
+
+def clip_grad_norm(params: list[torch.Tensor], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` (2-norm, foreach, every p has a
+    gradient) with torch's own expressions; the product with a clamped coefficient of exactly
+    1 is skipped, as x * 1.0 == x bit for bit (a NaN or smaller coefficient still scales)."""
+    with torch.no_grad():
+        grads = [p.grad for p in params]
+        total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+        clip_coef = float(max_norm) / (total_norm + 1e-6)
+        clamped = torch.clamp(clip_coef, max=1.0)
+        if float(clamped) != 1.0:
+            torch._foreach_mul_(grads, clamped)
+
+
+def zero_grad(params: list[torch.Tensor]) -> None:
+    """``optimizer.zero_grad()`` (set_to_none) without its per-call profiler hooks."""
+    for p in params:
+        p.grad = None
+
+
+def adam_step(opt: torch.optim.Adam) -> None:
+    """``opt.step()`` of torch's single-tensor Adam (the CPU default) as foreach ops: the same
+    operations on every element in the same order, so the same bits
+    (tests/test_update_equivalence.py), without Optimizer.step's per-call hooks, profiler
+    marks and state grouping; the state is torch's own (checkpoints are unchanged). Settings
+    this does not write out (amsgrad, weight decay, ...) go to ``opt.step()``."""
+    plain = all(not (g["amsgrad"] or g["weight_decay"] or g["maximize"] or g["capturable"]
+                     or g["differentiable"] or g["fused"] or torch.is_tensor(g["lr"]))
+                for g in opt.param_groups)
+    if not plain:
+        opt.step()
+        return
+    scalar_dtype = torch.float64 if torch.get_default_dtype() == torch.float64 else torch.float32
+    with torch.no_grad():
+        for group in opt.param_groups:
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            states = [opt.state[p] for p in params]
+            for p, state in zip(params, states):
+                if not state:  # Adam._init_group's lazy state
+                    state["step"] = torch.tensor(0.0, dtype=scalar_dtype)
+                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    state["exp_avg_sq"] = torch.zeros_like(p,
+                                                           memory_format=torch.preserve_format)
+            grads = [p.grad for p in params]
+            exp_avgs = [s["exp_avg"] for s in states]
+            exp_avg_sqs = [s["exp_avg_sq"] for s in states]
+            steps = [s["step"] for s in states]
+            beta1, beta2 = group["betas"]
+            lr, eps = group["lr"], group["eps"]
+            torch._foreach_add_(steps, 1)
+            torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+            torch._foreach_mul_(exp_avg_sqs, beta2)
+            torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+            counts = [s.item() for s in steps]
+            denom = torch._foreach_sqrt(exp_avg_sqs)
+            torch._foreach_div_(denom, [(1 - beta2 ** t) ** 0.5 for t in counts])
+            torch._foreach_add_(denom, eps)
+            torch._foreach_addcdiv_(params, exp_avgs, denom,
+                                    [-(lr / (1 - beta1 ** t)) for t in counts])
+
+
 class RunningNormalizer:
     """Running mean/variance (parallel Welford), clipped output; float64 statistics."""
 
