@@ -19,7 +19,15 @@ import torch
 
 import espo_ros.algo.cup as cup_module
 import espo_ros.algo.policy_steps as policy_steps_module
-from espo_ros.algo.networks import Critic, adam_step, add_l2_grad, clip_grad_norm, zero_grad
+from espo_ros.algo.networks import (
+    Critic,
+    adam_step,
+    add_l2_grad,
+    clip_grad_norm,
+    mlp,
+    mlp_forward,
+    zero_grad,
+)
 from espo_ros.algo.trainer import Trainer
 from espo_ros.config import ALGORITHMS, build_config
 from espo_ros.envs.vector_env import VectorStep
@@ -115,6 +123,18 @@ def test_a_critic_step_with_the_l2_gradient_added_equals_autograd_of_the_l2_term
         ref.step()
         assert loss.item() == ref_loss.item()
     assert same_bits(params_of(net), params_of(ref_net))
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_mlp_forward_equals_the_modules_call_with_its_gradients(activation: str) -> None:
+    torch.manual_seed(4)
+    net = mlp([6, 32, 32, 3], activation)
+    x = torch.randn(300, 6)
+    out, ref = mlp_forward(net, x), net(x)
+    assert same_bits([out], [ref])
+    g_out = torch.autograd.grad(out.square().sum(), list(net.parameters()))
+    g_ref = torch.autograd.grad(ref.square().sum(), list(net.parameters()))
+    assert same_bits(list(g_out), list(g_ref))
 
 
 class NoisyEnv:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from espo_ros.config import TrainConfig
 
@@ -19,6 +20,19 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def mlp_forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` for an ``mlp`` without nn.Module's per-layer call overhead (no hooks are
+    used): each Linear and Tanh runs what its forward runs, so the same bits."""
+    for layer in net:
+        if type(layer) is nn.Linear:
+            x = F.linear(x, layer.weight, layer.bias)
+        elif type(layer) is nn.Tanh:
+            x = torch.tanh(x)
+        else:
+            x = layer(x)
+    return x
+
+
 class GaussianPolicy(nn.Module):
     """Diagonal Gaussian with a state-independent log std (OmniSafe's GaussianLearningActor)."""
 
@@ -29,7 +43,7 @@ class GaussianPolicy(nn.Module):
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
-        return torch.distributions.Normal(self.mean(obs), self.log_std.exp())
+        return torch.distributions.Normal(mlp_forward(self.mean, obs), self.log_std.exp())
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.distribution(obs).log_prob(act).sum(-1)
@@ -49,7 +63,7 @@ class Critic(nn.Module):
         self.net = mlp([obs_dim, *hidden, 1], activation)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs).squeeze(-1)
+        return mlp_forward(self.net, obs).squeeze(-1)
 
 
 def add_l2_grad(params: list[torch.Tensor], coef: float) -> None:
