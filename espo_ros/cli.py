@@ -40,6 +40,8 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-envs", type=int, default=None,
                         help="parallel environments N (in total, over all sim nodes)")
     parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--groups", type=int, default=None,
+                        help="env groups of pipelined lockstep (0: auto, 1: plain lockstep)")
     parser.add_argument("--config", default=None, help="YAML file of setting overrides")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any setting (repeatable)")
@@ -48,7 +50,8 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
 def explicit_overrides(args: argparse.Namespace) -> dict:
     """Settings the user gave on the command line (--set and the named options)."""
     overrides = parse_set_options(args.set)
-    for key in ("algo", "epochs", "steps_per_epoch", "num_envs", "seed", "env_module"):
+    for key in ("algo", "epochs", "steps_per_epoch", "num_envs", "seed", "groups",
+                "env_module"):
         value = getattr(args, key)
         if value is not None:
             overrides[key] = value

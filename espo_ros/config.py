@@ -93,6 +93,10 @@ class TrainConfig:
     """Base sample size X: transitions per update before sample manipulation."""
     num_envs: int = 16
     """Parallel environments N (over all sim nodes in ROS mode)."""
+    groups: int = 0
+    """Env groups G of pipelined lockstep: while the sims step one group the learner acts
+    for another (0: auto, 2 from 8 envs on, else 1; 1: plain lockstep). Same G, same
+    metrics, in-process or over ROS with any number of sims."""
     gamma: float = 0.99
     """Discount of the reward and the cost return."""
     gae_lambda: float = 0.95
@@ -276,6 +280,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     need(cfg.algo in ALGORITHMS, "algo", "a known algorithm, one of: " + ", ".join(ALGORITHMS))
     for name, (ok, rng) in RANGES.items():
         need(ok(getattr(cfg, name)), name, rng)
+    if cfg.groups > cfg.num_envs:
+        raise ConfigError(f"setting groups={cfg.groups} is invalid; expected at most "
+                          f"num_envs={cfg.num_envs} groups (each needs an env) or 0 (auto)")
     if abs(cfg.x_r + cfg.x_c - 1.0) > 1e-9:
         raise ConfigError(f"settings x_r={cfg.x_r} and x_c={cfg.x_c} are invalid; "
                           "expected x_r + x_c = 1")

@@ -19,6 +19,8 @@ MAX_STEPS = 10_000_000
 """Transitions per update (and per minibatch): 500x the presets' X; must fit in memory."""
 MAX_NUM_ENVS = 4096
 """As sim_node's num_envs parameter."""
+MAX_GROUPS = 16
+"""Env groups of pipelined lockstep (espo_ros/envs/groups.py)."""
 MAX_ITERS = 10_000
 MAX_LAYERS, MAX_UNITS = 16, 4096
 LOG_STD_RANGE = (-20.0, 2.0)
@@ -49,6 +51,7 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "steps_per_epoch": (_count(1, MAX_STEPS),
                         f"an integer, 1 <= steps_per_epoch (X) <= {MAX_STEPS}"),
     "num_envs": (_count(1, MAX_NUM_ENVS), f"an integer, 1 <= num_envs <= {MAX_NUM_ENVS}"),
+    "groups": (_count(0, MAX_GROUPS), f"an integer, 0 (auto) <= groups <= {MAX_GROUPS}"),
     "gamma": (lambda v: _F(v) and 0.0 < v <= 1.0, "0 < gamma <= 1"),
     "gae_lambda": (lambda v: _F(v) and 0.0 <= v <= 1.0, "0 <= gae_lambda <= 1"),
     "cost_limit": (lambda v: _F(v) and v >= 0.0, "a finite cost_limit >= 0 (costs are >= 0)"),

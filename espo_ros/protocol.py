@@ -35,12 +35,12 @@ LEASED = "leased to session"
 """The session id of a message from outside any session (in-process records, old tools)."""
 
 COMMAND_SIGNED = ("session_id", "header.stamp.sec", "header.stamp.nanosec", "step_index",
-                  "num_envs", "act_dim", "actions")
+                  "first_env", "num_envs", "act_dim", "actions")
 STEP_SIGNED = ("session_id", "sim_id", "header.stamp.sec", "header.stamp.nanosec",
-               "step_index", "num_envs", "obs_dim", "observations", "rewards", "costs",
-               "terminated", "truncated", "final_env_ids", "final_observations",
+               "step_index", "first_env", "num_envs", "obs_dim", "observations", "rewards",
+               "costs", "terminated", "truncated", "final_env_ids", "final_observations",
                "clipped_actions")
-RESET_REQUEST_SIGNED = ("session_id", "learner_id", "seed", "release")
+RESET_REQUEST_SIGNED = ("session_id", "learner_id", "seed", "group_sizes", "release")
 RESET_RESPONSE_SIGNED = ("session_id", "success", "message", "next_step_index",
                          "observations")
 

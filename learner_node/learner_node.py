@@ -47,6 +47,7 @@ from espo_ros.contract import (
     SIM_TRANSITIONS,
     in_namespace,
 )
+from espo_ros.envs.groups import describe_groups
 from espo_ros.protocol import Signer
 from espo_ros.record.fields import policy_fields
 from espo_ros.record.metadata import run_metadata
@@ -236,7 +237,8 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
     trainer = Trainer(cfg, env)
     folder = RunFolder(run_dir, cfg, resume=resume is not None)
     log.info(f"training {cfg.algo} on {cfg.task} with {env.num_envs} envs from "
-             f"{len(env.links)} sim node(s); run folder {run_dir}")
+             f"{len(env.links)} sim node(s), {describe_groups(cfg.groups, env.num_envs)}; "
+             f"run folder {run_dir}")
 
     def after_update(row: Metrics) -> None:
         node.publish_update(row)

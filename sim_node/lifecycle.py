@@ -64,7 +64,11 @@ class SimLifecycle(LifecycleNode):
         self.sim_time_ns = 0
         self.rejected = self.duplicates = self.clipped_total = 0
         self.lease: Lease | None = None  # one for the node's life: ended sessions stay ended
-        self.last_answer: StepBatch | None = None
+        # The session's env groups (first env, count) and the index of its group 0's first
+        # step; the answers of the last round, by step index, for commands sent again.
+        self.groups: list[tuple[int, int]] = []
+        self.group_base = 0
+        self.answers: dict[int, StepBatch] = {}
         self.report_limit = RateLimit(per_second=10)
         # From the start: a failed configure is reported here too (ChangeState has no text).
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -184,7 +188,7 @@ class SimLifecycle(LifecycleNode):
         self.entities = []
         if self.lease is not None and self.lease.session != NO_SESSION:
             self.lease.release(self.lease.session)  # its envs are gone: it never steps again
-        self.last_answer = None
+        self.answers = {}
         if self.env is not None:
             self.env.close()
             self.env = None

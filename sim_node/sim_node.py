@@ -27,7 +27,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
-from espo_ros.config_ranges import SEED_LIMIT
+from espo_ros.config_ranges import MAX_GROUPS, SEED_LIMIT
 from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
     EXIT_IDLE,
@@ -142,29 +142,49 @@ class SimNode(SimLifecycle):
         now_ns = time.monotonic_ns()
         self.lease.renew(now_ns)
         self.last_command_ns = now_ns
-        if msg.step_index + 1 == self.next_step and self.last_answer is not None:
+        repeat = self.answers.get(msg.step_index)
+        if repeat is not None:
             # The learner heard no answer and sent the command again: answer from the cache,
             # never step twice.
             self.duplicates += 1
-            self.step_pub.publish(self.last_answer)
+            self.step_pub.publish(repeat)
             return
-        problem = check_command(msg, self.next_step, self.env.num_envs, self.env.act_dim)
+        first, count = self.expected_group()
+        problem = check_command(msg, self.next_step, count, self.env.act_dim, first)
         if problem is not None:
             self.reject(problem, msg.step_index)
             return
-        actions = np.frombuffer(msg.actions, dtype=np.float64).reshape(
-            self.env.num_envs, self.env.act_dim)
-        step = self.env.step(actions)
-        self.sim_time_ns += self.dt_ns
+        actions = np.frombuffer(msg.actions, dtype=np.float64).reshape(count, self.env.act_dim)
+        step = self.env.step_range(first, count, actions)
+        if first == 0:  # sim time advances once per round of groups, with env 0's
+            self.sim_time_ns += self.dt_ns
         if step.clipped_actions:
             self.clipped_total += step.clipped_actions
         out = step_to_msg(step, msg.step_index, self.sim_id, self.sim_time_ns,
-                          self.lease.session, self.signer)
+                          self.lease.session, self.signer, first)
         self.next_step += 1
-        self.last_answer = out
+        self.answers[msg.step_index] = out
+        self.answers.pop(msg.step_index - len(self.groups), None)  # one round is kept
         self.step_pub.publish(out)
-        if self.clock_pub is not None:
+        if first == 0 and self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=out.header.stamp))
+
+    def expected_group(self) -> tuple[int, int]:
+        """(first env, count) of the group whose step ``next_step`` is."""
+        if not self.groups:  # no reset yet: its commands fail the session check first
+            return 0, self.env.num_envs
+        return self.groups[(self.next_step - self.group_base) % len(self.groups)]
+
+    def groups_of(self, request: Reset.Request) -> list[tuple[int, int]] | str:
+        """The session's env groups from a reset's group_sizes, or why they are invalid."""
+        sizes = [int(n) for n in request.group_sizes] or [self.env.num_envs]
+        if (len(sizes) > MAX_GROUPS or min(sizes) < 1
+                or sum(sizes) != self.env.num_envs):
+            return (f"group_sizes {sizes[:MAX_GROUPS + 1]} are invalid: expected at most "
+                    f"{MAX_GROUPS} sizes >= 1 that add up to this sim's {self.env.num_envs} "
+                    "envs (empty: one group)")
+        starts = np.cumsum([0] + sizes[:-1])
+        return [(int(a), n) for a, n in zip(starts, sizes)]
 
     def inactive(self, what: str) -> str:
         return (f"{self.sim_id} is inactive: {what} until it is activated (ros2 lifecycle "
@@ -181,6 +201,9 @@ class SimNode(SimLifecycle):
         if not 0 <= request.seed <= top:
             return (f"seed {request.seed} is invalid: expected 0 <= seed <= {top} (env i "
                     f"gets seed + {self.params.env_index_offset} + i, an int64)")
+        groups = self.groups_of(request)
+        if isinstance(groups, str):
+            return groups
         return self.lease.open(request.session_id, request.learner_id, time.monotonic_ns())
 
     def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
@@ -193,7 +216,7 @@ class SimNode(SimLifecycle):
             response.success = False
             response.message = refusal
         elif request.release:
-            self.last_answer = None  # the session's re-sent commands are refused, not answered
+            self.answers = {}  # the session's re-sent commands are refused, not answered
             response.success = True
             response.message = (f"released session {request.session_id:016x} of "
                                 f"{request.learner_id or 'a learner'}; the envs are not reset")
@@ -201,7 +224,8 @@ class SimNode(SimLifecycle):
         else:
             obs = self.env.reset(int(request.seed))
             self.last_seed = int(request.seed)
-            self.last_answer = None  # a command from before the reset is not answered again
+            self.answers = {}  # a command from before the reset is not answered again
+            self.groups, self.group_base = self.groups_of(request), self.next_step
             self.publish_spec()
             response.success = True
             response.message = (f"reset {self.env.num_envs} envs with seed {request.seed} "

@@ -38,13 +38,15 @@ from espo_ros.algo.networks import RunningNormalizer
 from espo_ros.algo.trainer import Trainer
 from espo_ros.config import ConfigError
 from espo_ros.envs import snapshot
+from espo_ros.envs.groups import resolve_groups
 
 __all__ = ["FIXED_ON_RESUME", "FORMAT", "changed_settings", "check_resumable", "load_state",
            "policy_payload", "policy_tensors", "resume_trainer", "save_state", "save_trainer",
            "trainer_state"]
 
-FIXED_ON_RESUME = ("task", "algo", "hidden_sizes", "activation", "num_envs", "obs_normalize",
-                   "seed", "log_std_init", "lagrange_init", "env_module", "model")
+FIXED_ON_RESUME = ("task", "algo", "hidden_sizes", "activation", "num_envs", "groups",
+                   "obs_normalize", "seed", "log_std_init", "lagrange_init", "env_module",
+                   "model")
 """Settings a resumed run must share with its checkpoint: the tensors' shapes, the problem,
 the algorithm's parts, the saved envs and random streams, and initial values (which a resumed
 run never uses, so a change would be silently ignored)."""
@@ -108,9 +110,20 @@ def _settings(config: dict[str, Any], names: tuple[str, ...] | None = None) -> d
             if k != "preset" and (names is None or k in names)}
 
 
+def _groups_as_run(settings: dict[str, Any]) -> dict[str, Any]:
+    """``groups`` as the number of groups the run used: 0 (auto) resolved for its num_envs,
+    and absent (a checkpoint from before env groups) 1, plain lockstep."""
+    groups = settings.get("groups")
+    try:
+        groups = 1 if groups is None else resolve_groups(int(groups), int(settings["num_envs"]))
+    except (KeyError, TypeError, ValueError):
+        return settings  # an invalid value stays as it is, to be named as it is
+    return {**settings, "groups": groups}
+
+
 def changed_settings(stored: dict[str, Any], config: dict[str, Any]) -> dict[str, tuple]:
     """{setting: (checkpoint's value, new value)} for every setting that differs."""
-    old, new = _settings(stored), _settings(config)
+    old, new = _groups_as_run(_settings(stored)), _groups_as_run(_settings(config))
     return {k: (old.get(k), new.get(k)) for k in sorted(old.keys() | new.keys())
             if old.get(k) != new.get(k)}
 

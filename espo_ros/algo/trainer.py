@@ -20,14 +20,26 @@ from espo_ros.algo.buffer import Batch, EpisodeTracker, RolloutBuffer
 from espo_ros.algo.cost_rules import CostRule
 from espo_ros.algo.manipulation import SampleManipulation
 from espo_ros.algo.metrics import Metrics, merge_metrics
-from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer, seeded_networks
+from espo_ros.algo.networks import (
+    GaussianPolicy,
+    RunningNormalizer,
+    adam_step,
+    add_l2_grad,
+    clip_grad_norm,
+    seeded_networks,
+    zero_grad,
+)
 from espo_ros.algo.policy_steps import Directions, PolicyStep
 from espo_ros.algo.registry import COST_RULES, POLICY_STEPS
 from espo_ros.config import TrainConfig
+from espo_ros.envs.groups import StepInGroups, group_slices, resolve_groups
 from espo_ros.envs.tasks import EPISODE_STEPS, FIXED_LENGTH_TASKS
 from espo_ros.envs.vector_env import VectorEnvLike
 
 __all__ = ["JC_EPISODES", "JC_RATE", "JC_WINDOW", "Callback", "Metrics", "Trainer"]
+
+GROUP_SEED_STRIDE = 1_000_003
+"""Env group g > 0 draws its actions from a generator seeded with seed + g * this."""
 
 JC_EPISODES, JC_RATE, JC_WINDOW = 0, 1, 2
 """``ESPO/JcSource``: J_c from this epoch's finished episodes, from this epoch's cost per step
@@ -56,6 +68,31 @@ def batch_is_finite(batch: Batch) -> bool:
     return all(bool(torch.isfinite(t).all()) for t in batch if isinstance(t, torch.Tensor))
 
 
+class _StepRow:
+    """One vector step of all envs, filled group by group (each array takes the dtype of
+    the first group's values, so one group stores exactly what it was given)."""
+
+    FIELDS = ("obs_norm", "act", "logp", "rewards", "costs", "terminated", "truncated",
+              "next_norm")
+
+    def __init__(self, n: int):
+        self.n = n
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def fill(self, sl: slice, *values: np.ndarray) -> None:
+        for name, value in zip(self.FIELDS, values):
+            out = self.arrays.get(name)
+            if out is None:
+                out = self.arrays[name] = np.empty((self.n, *value.shape[1:]), value.dtype)
+            out[sl] = value
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        try:
+            return self.__dict__["arrays"][name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+
 class Trainer:
     """Trains one policy on any VectorEnvLike (in-process or over ROS 2).
 
@@ -80,6 +117,17 @@ class Trainer:
         self.policy_step, self.cost_rule, self.sampler = build_parts(
             cfg, self.policy, self.shuffle_gen, env.num_envs)
         self.policy_step.critics = self.critics_minibatch
+        # Pipelined lockstep: each env group is its own lockstep chain with its own action
+        # stream (group 0's is sample_gen, so one group is plain lockstep, unchanged).
+        self.groups = group_slices(env.num_envs, resolve_groups(cfg.groups, env.num_envs))
+        self.group_gens = [self.sample_gen] + [
+            torch.Generator().manual_seed(cfg.seed + GROUP_SEED_STRIDE * g)
+            for g in range(1, len(self.groups))]
+        if hasattr(env, "send"):
+            env.set_groups(self.groups)  # before any reset: a sim's session holds its groups
+            self.stepper = env
+        else:
+            self.stepper = StepInGroups(env, self.groups)
         self.episodes = EpisodeTracker(env.num_envs)
         self.buffer = RolloutBuffer(env.num_envs)
         self.epoch = 0
@@ -99,32 +147,59 @@ class Trainer:
         self._non_finite_obs += self.normalizer.update(obs)
         self._obs_norm = self.normalizer.normalize(obs)
 
+    def _act(self, group: int, obs_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Actions and their log-probabilities for one group's normalised observations."""
+        # A non-finite observation (its update is skipped) is acted on at the mean.
+        acting = obs_norm if np.isfinite(obs_norm).all() else np.nan_to_num(
+            obs_norm, nan=0.0, posinf=0.0, neginf=0.0)
+        with torch.no_grad():
+            act, logp = self.policy.sample(torch.as_tensor(acting, dtype=torch.float32),
+                                           self.group_gens[group])
+        return act.numpy(), logp.numpy()
+
     def collect(self, vector_steps: int) -> None:
-        """Appends ``vector_steps`` steps of all envs to the buffer with the current policy."""
+        """Appends ``vector_steps`` steps of all envs to the buffer with the current policy.
+
+        Group by group (pipelined lockstep): as soon as group g's step k is in, its step
+        k+1 is sent, so the sims step it while the next group's answer is handled. The order
+        of every normaliser update and every draw is fixed by (k, g), so the metrics are the
+        same in-process and over ROS. Nothing is left in flight when it returns: the policy
+        may change before the next collect."""
         if self._obs_norm is None:
             self.reset_envs()
-        for _ in range(vector_steps):
-            obs_norm = self._obs_norm
-            # A non-finite observation (its update is skipped) is acted on at the mean.
-            acting = obs_norm if np.isfinite(obs_norm).all() else np.nan_to_num(
-                obs_norm, nan=0.0, posinf=0.0, neginf=0.0)
-            with torch.no_grad():
-                act, logp = self.policy.sample(torch.as_tensor(acting, dtype=torch.float32),
-                                               self.sample_gen)
-            act_np = act.numpy()
-            step = self.env.step(act_np.astype(np.float64))
-            self._clipped += step.clipped_actions
-            self._non_finite_obs += self.normalizer.update(step.observations)
-            new_norm = self.normalizer.normalize(step.observations)
-            next_norm = new_norm.copy()
-            for i, final_obs in step.final_observations.items():
-                next_norm[i] = self.normalizer.normalize(final_obs)
-            done = step.terminated | step.truncated
-            self.buffer.add(obs_norm, act_np, logp.numpy(), step.rewards, step.costs,
-                            step.terminated.copy(), done, next_norm)
-            self.episodes.add(step.rewards, step.costs, done)
+        if vector_steps <= 0:
+            return
+        n = self.env.num_envs
+        acting = []  # per group: the normalised observations acted on, actions, log-probs
+        for g, sl in enumerate(self.groups):
+            obs_g = self._obs_norm[sl]
+            act, logp = self._act(g, obs_g)
+            acting.append((obs_g, act, logp))
+            self.stepper.send(g, act.astype(np.float64))
+        for k in range(vector_steps):
+            row = _StepRow(n)
+            new_norm = np.empty_like(self._obs_norm)
+            for g, sl in enumerate(self.groups):
+                step = self.stepper.receive(g)
+                self._clipped += step.clipped_actions
+                self._non_finite_obs += self.normalizer.update(step.observations)
+                group_norm = self.normalizer.normalize(step.observations)
+                next_norm = group_norm.copy()
+                for i, final_obs in step.final_observations.items():
+                    next_norm[i] = self.normalizer.normalize(final_obs)
+                row.fill(sl, *acting[g], step.rewards, step.costs, step.terminated,
+                         step.truncated, next_norm)
+                new_norm[sl] = group_norm
+                if k + 1 < vector_steps:
+                    act, logp = self._act(g, group_norm)
+                    acting[g] = (group_norm, act, logp)
+                    self.stepper.send(g, act.astype(np.float64))
+            done = row.terminated | row.truncated
+            self.buffer.add(row.obs_norm, row.act, row.logp, row.rewards, row.costs,
+                            row.terminated.copy(), done, row.next_norm)
+            self.episodes.add(row.rewards, row.costs, done)
             self._obs_norm = new_norm
-        self.total_steps += vector_steps * self.env.num_envs
+        self.total_steps += vector_steps * n
 
     def finish_batch(self) -> Batch:
         return self.buffer.finish(self.critic_r, self.critic_c, self.cfg.gamma,
@@ -175,13 +250,16 @@ class Trainer:
     def critic_step(self, critic: torch.nn.Module, opt: torch.optim.Optimizer,
                     obs: torch.Tensor, target: torch.Tensor, idx: torch.Tensor) -> float:
         """One Adam step on MSE + critic_l2 * |params|^2 (every parameter, biases too, as
-        OmniSafe's use_critic_norm and CMORL's weight decay), gradient norm clipped."""
+        OmniSafe's use_critic_norm and CMORL's weight decay), gradient norm clipped. The l2
+        term's gradient is added directly and the clip and Adam are torch's own arithmetic
+        without their per-call overhead (networks.py): the same bits, a faster step."""
+        params = list(critic.parameters())
         loss = ((critic(obs[idx]) - target[idx]) ** 2).mean()
-        l2 = sum((p ** 2).sum() for p in critic.parameters())
-        opt.zero_grad()
-        (loss + self.cfg.critic_l2 * l2).backward()
-        torch.nn.utils.clip_grad_norm_(critic.parameters(), self.cfg.max_grad_norm)
-        opt.step()
+        zero_grad(params)
+        loss.backward()
+        add_l2_grad(params, self.cfg.critic_l2)
+        clip_grad_norm(params, self.cfg.max_grad_norm)
+        adam_step(opt)
         return loss.item()
 
     def critics_minibatch(self, batch: Batch, idx: torch.Tensor) -> tuple[float, float]:
@@ -273,7 +351,8 @@ class Trainer:
                 "critic_r": self.critic_r, "critic_c": self.critic_c,
                 "opt.critic_r": self.critic_r_opt, "opt.critic_c": self.critic_c_opt,
                 **self.policy_step.stateful(), **self.cost_rule.stateful(),
-                "rng.torch": self.sample_gen, "rng.shuffle": self.shuffle_gen}
+                "rng.torch": self.sample_gen, "rng.shuffle": self.shuffle_gen,
+                **{f"rng.torch.group{g}": gen for g, gen in enumerate(self.group_gens) if g}}
 
     def counters(self) -> dict[str, int]:
         """The run's position: updates done, env steps taken, size of the next update."""

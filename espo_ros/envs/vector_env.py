@@ -74,24 +74,32 @@ class SafeVectorEnv:
         return self._obs.copy()
 
     def step(self, actions: np.ndarray) -> VectorStep:
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
+        return self.step_range(0, self.num_envs, actions)
+
+    def step_range(self, first: int, count: int, actions: np.ndarray) -> VectorStep:
+        """Steps envs first..first+count-1 (one env group); the rest wait. Final
+        observations are keyed by index within the range."""
+        if not (0 <= first and count >= 1 and first + count <= self.num_envs):
+            raise ValueError(f"envs {first}..{first + count - 1} are not among the "
+                             f"{self.num_envs} envs of this vector env")
+        actions = np.asarray(actions, dtype=np.float64).reshape(count, self.act_dim)
         clipped = np.clip(actions, self.action_low, self.action_high)
         n_clipped = int(np.count_nonzero(clipped != actions))
-        rewards = np.zeros(self.num_envs)
-        costs = np.zeros(self.num_envs)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        truncated = np.zeros(self.num_envs, dtype=bool)
+        rewards = np.zeros(count)
+        costs = np.zeros(count)
+        terminated = np.zeros(count, dtype=bool)
+        truncated = np.zeros(count, dtype=bool)
         finals: dict[int, np.ndarray] = {}
-        for i, env in enumerate(self.envs):
+        for i, env in enumerate(self.envs[first:first + count]):
             obs, reward, term, trunc, info = env.step(clipped[i])
             rewards[i], costs[i] = reward, info["cost"]
             terminated[i], truncated[i] = term, trunc
             if term or trunc:
                 finals[i] = np.asarray(obs, dtype=np.float64)
                 obs, _ = env.reset()
-            self._obs[i] = obs
-        return VectorStep(self._obs.copy(), rewards, costs, terminated, truncated, finals,
-                          n_clipped)
+            self._obs[first + i] = obs
+        return VectorStep(self._obs[first:first + count].copy(), rewards, costs, terminated,
+                          truncated, finals, n_clipped)
 
     def close(self) -> None:
         for env in self.envs:

@@ -68,8 +68,9 @@ def f64(values: Any) -> array.array:
 
 
 def step_fields(step: VectorStep, step_index: int, sim_id: str,
-                stamp_ns: int | None = None, session_id: int = 0) -> Fields:
-    """StepBatch: one vector step of all envs of a sim (final observations sorted by env).
+                stamp_ns: int | None = None, session_id: int = 0, first_env: int = 0) -> Fields:
+    """StepBatch: one vector step of a sim's envs from ``first_env`` on (all of them, or one
+    env group), final observations sorted by env.
 
     ``session_id`` 0: outside any session (an in-process record); the ``mac`` is left empty
     (espo_ros.protocol.Signer.sign sets it)."""
@@ -81,7 +82,7 @@ def step_fields(step: VectorStep, step_index: int, sim_id: str,
                                               dtype=np.float64).tobytes())
     fields = {
         "session_id": int(session_id), "sim_id": sim_id, "step_index": int(step_index),
-        "num_envs": num_envs,
+        "first_env": int(first_env), "num_envs": num_envs,
         "obs_dim": obs_dim, "observations": f64(step.observations),
         "rewards": f64(step.rewards), "costs": f64(step.costs),
         "terminated": step.terminated.tolist(), "truncated": step.truncated.tolist(),
@@ -92,12 +93,14 @@ def step_fields(step: VectorStep, step_index: int, sim_id: str,
 
 
 def command_fields(actions: np.ndarray, step_index: int,
-                   stamp_ns: int | None = None, session_id: int = 0) -> Fields:
-    """CommandBatch: the actions (num_envs x act_dim) for step ``step_index`` (session and
-    mac as for :func:`step_fields`)."""
+                   stamp_ns: int | None = None, session_id: int = 0,
+                   first_env: int = 0) -> Fields:
+    """CommandBatch: the actions (num_envs x act_dim) of the envs from ``first_env`` on for
+    step ``step_index`` (session and mac as for :func:`step_fields`)."""
     num_envs, act_dim = actions.shape
     fields = {"session_id": int(session_id), "step_index": int(step_index),
-              "num_envs": num_envs, "act_dim": act_dim, "actions": f64(actions)}
+              "first_env": int(first_env), "num_envs": num_envs, "act_dim": act_dim,
+              "actions": f64(actions)}
     return fields if stamp_ns is None else _stamped(fields, stamp_ns)
 
 

@@ -57,8 +57,9 @@ def to_msg(cls: type[M], fields: Mapping[str, Any]) -> M:
 
 
 def step_to_msg(step: VectorStep, step_index: int, sim_id: str, stamp_ns: int | None = None,
-                session_id: int = NO_SESSION, signer: Signer | None = None) -> StepBatch:
-    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id)
+                session_id: int = NO_SESSION, signer: Signer | None = None,
+                first_env: int = 0) -> StepBatch:
+    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id, first_env)
     if signer is not None and signer.enabled:
         signer.sign(STEP_BATCH_TYPE, fields, STEP_SIGNED)
     return to_msg(StepBatch, fields)
@@ -81,8 +82,9 @@ def msg_to_step(msg: StepBatch) -> VectorStep:
 
 
 def command_msg(actions: np.ndarray, step_index: int, stamp_ns: int | None = None,
-                session_id: int = NO_SESSION, signer: Signer | None = None) -> CommandBatch:
-    fields = command_fields(actions, step_index, stamp_ns, session_id)
+                session_id: int = NO_SESSION, signer: Signer | None = None,
+                first_env: int = 0) -> CommandBatch:
+    fields = command_fields(actions, step_index, stamp_ns, session_id, first_env)
     if signer is not None and signer.enabled:
         signer.sign(COMMAND_BATCH_TYPE, fields, COMMAND_SIGNED)
     return to_msg(CommandBatch, fields)
@@ -93,11 +95,15 @@ def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = 
     return to_msg(EnvSpec, spec_fields(env, seed, sim_id, stamp_ns))
 
 def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
-                  act_dim: int) -> str | None:
-    """Why a command must be rejected, or None if it is valid."""
+                  act_dim: int, first_env: int = 0) -> str | None:
+    """Why a command must be rejected, or None if it is valid: it must be for the step
+    expected next and for that step's env group (``first_env``, ``num_envs``)."""
     if msg.step_index != expected_step:
         return (f"wrong step index {msg.step_index}: expected {expected_step} "
-                "(one command per step, in order)")
+                "(one command per group step, in order)")
+    if msg.first_env != first_env:
+        return (f"wrong env group first_env={msg.first_env}: step {expected_step} is for "
+                f"the envs from first_env={first_env} on (the groups of the session's reset)")
     if msg.num_envs != num_envs or msg.act_dim != act_dim:
         return (f"wrong shape num_envs={msg.num_envs} act_dim={msg.act_dim}: expected "
                 f"num_envs={num_envs} act_dim={act_dim}")
@@ -112,12 +118,14 @@ def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
 
 
 def check_answer(msg: StepBatch, spec: Mapping[str, Any], session_id: int,
-                 step_index: int, signer: Signer) -> tuple[str, str] | None:
+                 step_index: int, signer: Signer,
+                 group: tuple[int, int] | None = None) -> tuple[str, str] | None:
     """Why an answer must not be trained on, as (kind, message), or None.
 
     It must be of this session, from the sim of ``spec``, for the step asked for, signed
-    under the run key, of the sim's shapes, with finite values, costs >= 0 and valid
-    final-observation ids. Cheapest checks first."""
+    under the run key, of the env group asked for (``group``: first env and count; None:
+    all of the sim's envs), with finite values, costs >= 0 and valid final-observation ids.
+    Cheapest checks first."""
     if msg.session_id != session_id:
         return "session", (f"session {msg.session_id:016x} is not this learner's "
                            f"({session_id:016x})")
@@ -129,7 +137,11 @@ def check_answer(msg: StepBatch, spec: Mapping[str, Any], session_id: int,
                               f"{step_index})")
     if not signer.verify(STEP_BATCH_TYPE, msg, STEP_SIGNED):
         return "mac", "bad MAC: not signed with this run's key (key_file)"
-    n, d = spec["num_envs"], spec["obs_dim"]
+    first, n = group or (0, spec["num_envs"])
+    d = spec["obs_dim"]
+    if msg.first_env != first:
+        return "group", (f"env group first_env={msg.first_env} was not asked for (expected "
+                         f"{first})")
     if msg.num_envs != n or msg.obs_dim != d:
         return "shape", (f"wrong shape num_envs={msg.num_envs} obs_dim={msg.obs_dim}: "
                          f"expected num_envs={n} obs_dim={d}")

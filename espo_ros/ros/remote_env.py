@@ -18,6 +18,7 @@ the executor: one thread hop, and the executor's Python wait-set rebuild, fewer 
 
 from __future__ import annotations
 
+import array
 import threading
 import time
 from collections import Counter
@@ -31,6 +32,7 @@ from espo_ros.contract import (
     DIAGNOSTICS,
     RESET_TYPE,
 )
+from espo_ros.envs.groups import local_groups, merge_steps
 from espo_ros.envs.vector_env import VectorStep
 from espo_ros.protocol import (
     LEASED,
@@ -44,6 +46,7 @@ from espo_ros.ros.convert import command_msg, diagnostic_msg, msg_to_step
 from espo_ros.ros.qos import DIAGNOSTICS_QOS
 from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's API too
     Deadline,
+    Pending,
     SimLink,
     SimMismatchError,
     SimTimeoutError,
@@ -135,6 +138,7 @@ class RemoteVectorEnv:
             n = link.spec["num_envs"]
             self._slices.append(slice(start, start + n))
             start += n
+        self.set_groups([slice(0, self.num_envs)])
         # The command publisher must be matched before the first command, or it is lost.
         self._wait(lambda: all(link.command_pub.get_subscription_count() > 0
                                for link in self.links),
@@ -156,12 +160,26 @@ class RemoteVectorEnv:
                 "each run its own namespace or ROS domain (espo train picks a free domain "
                 "unless ROS_DOMAIN_ID is set)")
 
-    def _reset_request(self, seed: int, release: bool = False) -> Reset.Request:
+    def set_groups(self, slices: list[slice]) -> None:
+        """The run's env groups (espo_ros/envs/groups.py); each sim serves its parts of them
+        from the next reset on."""
+        self.groups = list(slices)
+        for link, sl in zip(self.links, self._slices):
+            link.groups = local_groups(self.groups, sl.start, sl.stop - sl.start)
+        self._members = [[(link, part) for link in self.links for part in link.groups
+                          if part.group == g] for g in range(len(self.groups))]
+        self._sent: list[dict[int, int]] = [{} for _ in self.groups]  # link id -> index
+
+    def _reset_request(self, seed: int, link: SimLink | None = None) -> Reset.Request:
+        """A reset opening this session with ``link``'s groups; without a link, a release."""
+        sizes = array.array("I", [part.count for part in link.groups] if link else [])
         request = Reset.Request(seed=int(seed), session_id=self.session_id,
-                                learner_id=self.learner_id, release=release)
+                                learner_id=self.learner_id, group_sizes=sizes,
+                                release=link is None)
         request.mac = self.signer.sign(RESET_TYPE + "_Request", {
             "session_id": self.session_id, "learner_id": self.learner_id,
-            "seed": int(seed), "release": release}, RESET_REQUEST_SIGNED)["mac"]
+            "seed": int(seed), "group_sizes": sizes, "release": link is None},
+            RESET_REQUEST_SIGNED)["mac"]
         return request
 
     def _checked_reset(self, link: SimLink, result: Reset.Response) -> Reset.Response:
@@ -191,7 +209,7 @@ class RemoteVectorEnv:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
                 raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
                                       f"within {self.step_timeout:g} s")
-        calls = {id(link): link.reset_client.call_async(self._reset_request(seed))
+        calls = {id(link): link.reset_client.call_async(self._reset_request(seed, link))
                  for link in self.links}
         for link, sl in zip(self.links, self._slices):
             while True:
@@ -207,14 +225,13 @@ class RemoteVectorEnv:
                     break
                 self._check_alone(link)  # leased to a run that shares this namespace?
                 time.sleep(0.5)
-                calls[id(link)] = link.reset_client.call_async(self._reset_request(seed))
+                calls[id(link)] = link.reset_client.call_async(self._reset_request(seed, link))
             result = self._checked_reset(link, result)
             self.leased.add(link.namespace)
-            link.next_step = int(result.next_step_index)
-            link.command = None
+            link.restart(int(result.next_step_index))
             with self.cond:
                 link.take_all(self)  # answers from before the reset: repeats or foreign
-                link.answer = link.last_answer = None
+                link.used.clear()
             obs[sl] = np.frombuffer(result.observations, dtype=np.float64).reshape(
                 -1, self.obs_dim)
         return obs
@@ -227,78 +244,96 @@ class RemoteVectorEnv:
             return
         self.diag_pub.publish(diagnostic_msg(
             f"{self.learner_id}: answers of {link.namespace}", self.learner_id, problem,
-            {"step_index": step_index, "expected_step_index": link.next_step,
+            {"step_index": step_index, "next_step_index": link.next_step,
              "rejected_total": sum(self.rejected.values()),
              "not_reported": self.report_limit.suppressed},
             self.node.get_clock().now().to_msg()))
 
-    def _send(self, link: SimLink) -> None:
-        link.command_pub.publish(link.command)
-        link.sent_at = time.monotonic()
-        link.sent_count += 1
+    def _send(self, link: SimLink, pending: Pending) -> None:
+        link.command_pub.publish(pending.command)
+        pending.sent_at = time.monotonic()
+        pending.sent_count += 1
+
+    def _resend_from(self, link: SimLink, index: int) -> None:
+        """Sends ``index`` and every later command of ``link`` still unanswered again, in
+        order (a sim steps one sequence: a later command reached it first was refused)."""
+        for later in sorted(i for i in link.pending if i >= index):
+            pending = link.pending[later]
+            if pending.answer is None:
+                self.resent += 1
+                self._send(link, pending)
 
     def _gone(self, link: SimLink) -> bool:
         """Whether the sim node of ``link`` has left the ROS graph."""
         ns, _, name = link.spec["sim_id"].rpartition("/")
         return (name, ns or "/") not in self.node.get_node_names_and_namespaces()
 
-    def step(self, actions: np.ndarray) -> VectorStep:
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
+    def send(self, group: int, actions: np.ndarray) -> None:
+        """Sends the actions of env group ``group`` (its envs' rows, in env order) to the sims
+        that hold its envs; ``receive(group)`` waits for their answers."""
+        sl = self.groups[group]
+        actions = np.asarray(actions, dtype=np.float64).reshape(sl.stop - sl.start,
+                                                                 self.act_dim)
         stamp = self.node.get_clock().now().nanoseconds
-        for link, sl in zip(self.links, self._slices):
-            link.command = command_msg(actions[sl], link.next_step, stamp, self.session_id,
-                                       self.signer)
-            link.answer = None
-            link.sent_count = 0
-            self._send(link)
-        pending = list(self.links)
+        for link, part in self._members[group]:
+            offset = link.spec["env_index_offset"] + part.first - sl.start
+            index = link.next_step
+            pending = Pending(command_msg(actions[offset:offset + part.count], index, stamp,
+                                          self.session_id, self.signer, part.first),
+                              part.first, part.count)
+            link.pending[index] = pending
+            link.next_step += 1
+            self._sent[group][id(link)] = index
+            self._send(link, pending)
+
+    def receive(self, group: int) -> VectorStep:
+        """The step of env group ``group`` once every sim holding its envs has answered the
+        command ``send`` sent (final observations keyed by index within the group)."""
+        members = self._members[group]
+        sent = self._sent[group]
         deadline = Deadline(self.step_timeout)
-        while pending:
-            for link in pending:
+        while True:
+            for link, _ in members:
                 link.take_all(self)
-            pending = [link for link in pending if link.answer is None]
-            if not pending:
+            waiting = [link for link, _ in members if link.pending[sent[id(link)]].answer is None]
+            if not waiting:
                 break
             left = deadline.left()
             now = time.monotonic()
             if left <= 0:
-                raise SimTimeoutError(self._silence_message(pending))
-            for link in pending:
-                if now - link.sent_at >= self.resend_after:
-                    self.resent += 1
-                    self._send(link)
+                raise SimTimeoutError(self._silence_message(waiting, group))
+            for link in waiting:
+                if now - link.pending[sent[id(link)]].sent_at >= self.resend_after:
+                    self._resend_from(link, sent[id(link)])
             # Short slices: a SIGINT is seen within 0.1 s (the wait itself is event-driven).
-            self.taker.wait([link.step_sub for link in pending],
+            self.taker.wait([link.step_sub for link in waiting],
                             min(left, self.resend_after, 0.1))
-        msgs = [link.answer for link in self.links]
-        for link in self.links:
-            link.next_step += 1
-            link.last_answer, link.answer = link.answer, None
-        if len(msgs) == 1:
-            return msg_to_step(msgs[0])
-        parts = [msg_to_step(m) for m in msgs]
-        finals: dict[int, np.ndarray] = {}
-        for sl, part in zip(self._slices, parts):
-            finals.update({sl.start + i: o for i, o in part.final_observations.items()})
-        return VectorStep(
-            observations=np.concatenate([p.observations for p in parts]),
-            rewards=np.concatenate([p.rewards for p in parts]),
-            costs=np.concatenate([p.costs for p in parts]),
-            terminated=np.concatenate([p.terminated for p in parts]),
-            truncated=np.concatenate([p.truncated for p in parts]),
-            final_observations=finals,
-            clipped_actions=sum(p.clipped_actions for p in parts))
+        start = self.groups[group].start
+        parts, starts = [], []
+        for link, part in members:
+            parts.append(msg_to_step(link.done(sent.pop(id(link)))))
+            starts.append(link.spec["env_index_offset"] + part.first - start)
+        return merge_steps(parts, starts)
 
-    def _silence_message(self, pending: list[SimLink]) -> str:
+    def step(self, actions: np.ndarray) -> VectorStep:
+        """One step of every env: each group sent, then each received."""
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
+        for g, sl in enumerate(self.groups):
+            self.send(g, actions[sl])
+        return merge_steps([self.receive(g) for g in range(len(self.groups))],
+                           [sl.start for sl in self.groups])
+
+    def _silence_message(self, waiting: list[SimLink], group: int) -> str:
         parts = []
-        for link in pending:
+        for link in waiting:
+            index = self._sent[group][id(link)]
             # A killed process stays listed until its DDS participant lease ends (~20 s).
             state = ("its node has left the ROS graph" if self._gone(link) else
                      "its node is still listed on the ROS graph, which keeps a killed "
                      "process for its DDS lease of about 20 s: it died, hung, is overloaded, "
                      "or refuses this learner's messages (see /diagnostics)")
-            parts.append(f"{link.namespace} gave no valid answer for step {link.next_step} "
-                         f"to {link.sent_count} sends ({state})")
+            parts.append(f"{link.namespace} gave no valid answer for step {index} "
+                         f"to {link.pending[index].sent_count} sends ({state})")
         rejected = sum(self.rejected.values())
         extra = (f"; {rejected} answers rejected so far ({self.rejection_summary()})"
                  if rejected else "")
@@ -320,7 +355,7 @@ class RemoteVectorEnv:
             self.taker.close()
 
     def _release(self, timeout: float) -> None:
-        calls = {link.namespace: link.reset_client.call_async(self._reset_request(0, True))
+        calls = {link.namespace: link.reset_client.call_async(self._reset_request(0))
                  for link in self.links
                  if link.namespace in self.leased and link.reset_client.service_is_ready()}
         self.leased.clear()  # released or not, this session is over

@@ -25,6 +25,7 @@ from espo_ros.contract import (
     STEP_BATCH_TYPE,
     in_namespace,
 )
+from espo_ros.envs.groups import LocalGroup
 from espo_ros.protocol import Signer
 from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_answer, spec_to_dict
@@ -67,8 +68,21 @@ class Deadline:
         return self.at - now
 
 
+class Pending:
+    """A command in flight: re-sent until its valid answer is in."""
+
+    __slots__ = ("command", "first", "count", "sent_at", "sent_count", "answer")
+
+    def __init__(self, command: CommandBatch, first: int, count: int):
+        self.command, self.first, self.count = command, first, count
+        self.sent_at, self.sent_count = 0.0, 0
+        self.answer: StepBatch | None = None
+
+
 class SimLink:
-    """Publisher, subscriptions and the reset client of one sim namespace."""
+    """Publisher, subscriptions and the reset client of one sim namespace, and its commands
+    in flight: with env groups (pipelined lockstep) up to one per group, numbered in one
+    sequence in the order sent."""
 
     def __init__(self, node: Node, namespace: str, cond: threading.Condition,
                  taker: SubscriptionTaker):
@@ -78,12 +92,10 @@ class SimLink:
         self.spec: dict | None = None
         self.spec_fixed = False  # set once connected: later EnvSpecs (a replay) change nothing
         self.spec_topic = in_namespace(ns, SIM_SPEC)
-        self.answer: StepBatch | None = None  # the valid answer to the command of next_step
-        self.last_answer: StepBatch | None = None  # the answer used for next_step - 1
-        self.next_step = 0
-        self.command: CommandBatch | None = None  # the command of next_step, for re-sending
-        self.sent_at = 0.0
-        self.sent_count = 0
+        self.groups: list[LocalGroup] = []  # this sim's parts of the run's env groups
+        self.next_step = 0  # the index of the next command sent
+        self.pending: dict[int, Pending] = {}  # step index -> command in flight
+        self.used: dict[int, StepBatch] = {}  # answers of the last round, by step index
         self.command_pub = node.create_publisher(CommandBatch, in_namespace(ns, LEARNER_COMMAND),
                                                  STEP_QOS)
         node.create_subscription(EnvSpec, self.spec_topic, self._on_spec, LATCHED_QOS)
@@ -98,14 +110,27 @@ class SimLink:
             self.spec = spec_to_dict(msg)
             self.cond.notify_all()
 
+    def restart(self, next_step: int) -> None:
+        """A new session from ``next_step`` on: nothing in flight, nothing used."""
+        self.next_step = next_step
+        self.pending.clear()
+        self.used.clear()
+
+    def done(self, index: int) -> StepBatch:
+        """The answer of ``index``, which leaves flight; one round of them is kept."""
+        answer = self.pending.pop(index).answer
+        self.used[index] = answer
+        self.used.pop(index - len(self.groups), None)
+        return answer
+
     def take_all(self, env: Learner) -> None:
-        """Takes every StepBatch that has arrived (never blocks) and keeps the valid answer to
-        ``next_step``; everything else is dropped, counted and (but answers to earlier steps:
-        the sim answering a re-sent command again, or stale) reported.
+        """Takes every StepBatch that has arrived (never blocks) and keeps the valid answers
+        to the commands in flight; everything else is dropped, counted and (but answers to
+        earlier steps: the sim answering a re-sent command again, or stale) reported.
 
         Taken as bytes: session and step index are read by offset, so a flood of foreign
         messages costs microseconds each and cannot push the run's own answers out of the
-        reader's queue as easily; only an answer of this session for ``next_step`` is
+        reader's queue as easily; only an answer of this session to a command in flight is
         decoded and checked in full.
         """
         for data in SubscriptionTaker.take_all(self.step_sub):
@@ -118,37 +143,41 @@ class SimLink:
                 env.reject(self, index, ("session", f"session {session:016x} is not this "
                                                     f"learner's ({env.session_id:016x})"))
                 continue
-            if index < self.next_step:
-                if index + 1 == self.next_step and self.last_answer is not None:
+            pending = self.pending.get(index)
+            if pending is None:
+                if index in self.used:
                     self._check_same(env, data, index)
-                env.earlier += 1
-                continue
-            if index > self.next_step:
-                env.reject(self, index, ("step_index", f"step index {index} was not asked "
-                                                       f"for (expected {self.next_step})"))
+                if index < self.next_step:
+                    env.earlier += 1
+                else:
+                    env.reject(self, index, ("step_index", f"step index {index} was not asked "
+                                                           f"for (next sent: {self.next_step})"))
                 continue
             try:
                 msg = deserialize_message(data, StepBatch)
             except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
                 env.reject(self, index, ("malformed", "not a StepBatch's bytes"))
                 continue
-            problem = check_answer(msg, self.spec, env.session_id, self.next_step, env.signer)
+            problem = check_answer(msg, self.spec, env.session_id, index, env.signer,
+                                   (pending.first, pending.count))
             if problem is not None:
                 env.reject(self, index, problem)
-            elif self.answer is None:
-                self.answer = msg
+            elif pending.answer is None:
+                pending.answer = msg
             else:
-                self._refuse_if_different(msg, self.answer, index)
+                self._refuse_if_different(msg, pending.answer, index)
                 env.earlier += 1  # the same answer twice (a re-sent command)
 
     def _check_same(self, env: Learner, data: bytes, index: int) -> None:
-        """A late second answer to the step just used: a repeat, or proof of two sims."""
+        """A late second answer to a step already used: a repeat, or proof of two sims."""
         try:
             msg = deserialize_message(data, StepBatch)
         except Exception:  # noqa: BLE001 - malformed: not an answer at all
             return
-        if check_answer(msg, self.spec, env.session_id, index, env.signer) is None:
-            self._refuse_if_different(msg, self.last_answer, index)
+        used = self.used[index]
+        if check_answer(msg, self.spec, env.session_id, index, env.signer,
+                        (used.first_env, used.num_envs)) is None:
+            self._refuse_if_different(msg, used, index)
 
     def _refuse_if_different(self, msg: StepBatch, used: StepBatch, index: int) -> None:
         """Two valid answers of this session that differ: two sims in this namespace took

@@ -34,6 +34,7 @@ from espo_ros.contract import (
     in_namespace,
     run_topics,
 )
+from espo_ros.envs.groups import describe_groups
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
 from espo_ros.record.bag import finish_record
 from espo_ros.record.cdr import CdrEncoder
@@ -80,13 +81,21 @@ class RecordingVectorEnv:
         return obs
 
     def step(self, actions: np.ndarray) -> VectorStep:
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
-        self.recorder.write(LEARNER_COMMAND, command_fields(actions, self.step_index))
-        step = self.env.step(actions)
-        self.sim_time_ns += self._dt_ns
+        return self.step_range(0, self.num_envs, actions)
+
+    def step_range(self, first: int, count: int, actions: np.ndarray) -> VectorStep:
+        """One group step, recorded as the sim node records it: one command and one StepBatch
+        per group step in one sequence; sim time (and /clock) advance with the group of env 0."""
+        actions = np.asarray(actions, dtype=np.float64).reshape(count, self.act_dim)
+        self.recorder.write(LEARNER_COMMAND, command_fields(actions, self.step_index,
+                                                            first_env=first))
+        step = self.env.step_range(first, count, actions)
+        if first == 0:
+            self.sim_time_ns += self._dt_ns
         self.recorder.write(SIM_TRANSITIONS, step_fields(step, self.step_index, self.sim_id,
-                                                         self.sim_time_ns))
-        self.recorder.write(CLOCK, clock_fields(self.sim_time_ns))
+                                                         self.sim_time_ns, first_env=first))
+        if first == 0:
+            self.recorder.write(CLOCK, clock_fields(self.sim_time_ns))
         self.step_index += 1
         return step
 
@@ -158,8 +167,8 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
     path = run_folder_for(cfg, out, resume)
     env = SafeVectorEnv(cfg.task, cfg.num_envs, env_module=cfg.env_module, model=cfg.model)
     folder = RunFolder(path, cfg, resume=resume is not None)
-    print(f"espo: training {cfg.algo} on {cfg.task} in-process, run folder {path}",
-          flush=True)
+    print(f"espo: training {cfg.algo} on {cfg.task} in-process ({cfg.num_envs} envs, "
+          f"{describe_groups(cfg.groups, cfg.num_envs)}); run folder {path}", flush=True)
     if not record:
         trainer = Trainer(cfg, env)
         try:

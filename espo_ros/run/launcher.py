@@ -31,6 +31,7 @@ from espo_ros.contract import (
     EXIT_SIM_TIMEOUT,
     RECORDING_REPORT,
 )
+from espo_ros.envs.groups import describe_groups
 from espo_ros.protocol import write_key_file
 from espo_ros.record.metadata import parse_report_line, run_metadata
 from espo_ros.record.reader import inspect
@@ -268,8 +269,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
     config_file.write_text(yaml.safe_dump(
         {k: v for k, v in cfg.to_dict().items() if k != "preset"}, sort_keys=False))
     print(f"espo: training {cfg.algo} on {cfg.task} over ROS 2 (ROS_DOMAIN_ID="
-          f"{env['ROS_DOMAIN_ID']}, {len(layout)} sim node(s), {cfg.num_envs} envs); "
-          f"run folder {run_dir}", flush=True)
+          f"{env['ROS_DOMAIN_ID']}, {len(layout)} sim node(s), {cfg.num_envs} envs, "
+          f"{describe_groups(cfg.groups, cfg.num_envs)}); run folder {run_dir}", flush=True)
     progress = Progress(run_dir / "progress.csv")
     sims: list[Child] = []
     recorder: Child | None = None

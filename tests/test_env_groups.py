@@ -1,0 +1,181 @@
+"""Pipelined lockstep (env groups): the layout, the schedule, determinism in-process and over
+ROS with one and two sim nodes, resume, and the sim's checks of a session's groups."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from espo_ros.algo.state import resume_trainer, save_trainer
+from espo_ros.algo.trainer import Trainer
+from espo_ros.config import ConfigError, build_config, validate
+from espo_ros.envs.groups import auto_groups, group_slices, local_groups, resolve_groups
+from espo_ros.envs.vector_env import SafeVectorEnv
+
+SMALL = {"steps_per_epoch": 800, "num_envs": 4, "epochs": 2, "critic_iters": 2}
+
+
+def deterministic(rows):
+    return [{k: v for k, v in row.items() if not k.startswith("Time/")} for row in rows]
+
+
+@pytest.mark.parametrize(("n", "g"), [(1, 1), (4, 2), (7, 3), (16, 4), (5, 5)])
+def test_groups_tile_the_envs_as_numpy_array_split(n: int, g: int) -> None:
+    slices = group_slices(n, g)
+    assert [list(range(n))[sl] for sl in slices] == [
+        list(part) for part in np.array_split(np.arange(n), g)]
+
+
+def test_each_sim_serves_the_parts_of_the_groups_on_its_envs() -> None:
+    slices = group_slices(16, 3)  # 0-5, 6-10, 11-15
+    assert local_groups(slices, 0, 8) == [(0, 0, 6), (1, 6, 2)]
+    assert local_groups(slices, 8, 8) == [(1, 0, 3), (2, 3, 5)]
+    # Every env of every sim is in exactly one local group.
+    for sims in ([16], [8, 8], [5, 6, 5], [1] * 16):
+        offset, seen = 0, []
+        for n in sims:
+            for part in local_groups(slices, offset, n):
+                seen += [offset + part.first + i for i in range(part.count)]
+                sl, start = slices[part.group], offset + part.first
+                assert sl.start <= start < start + part.count <= sl.stop
+            offset += n
+        assert seen == list(range(16))
+
+
+def test_auto_and_invalid_groups() -> None:
+    assert resolve_groups(0, 4) == auto_groups(4) == 1
+    assert resolve_groups(0, 16) == auto_groups(16) == 2
+    with pytest.raises(ValueError, match="more than num_envs"):
+        resolve_groups(5, 4)
+    with pytest.raises(ConfigError, match="groups=5 is invalid"):
+        validate(build_config(overrides={**SMALL, "groups": 5}))
+    with pytest.raises(ConfigError, match="groups=-1 is invalid"):
+        validate(build_config(overrides={**SMALL, "groups": -1}))
+
+
+class Spy:
+    """A SafeVectorEnv that logs the order of the trainer's sends and receives."""
+
+    def __init__(self, env: SafeVectorEnv):
+        self.env, self.log, self.steps = env, [], {}
+        for name in ("num_envs", "obs_dim", "act_dim", "action_low", "action_high",
+                     "max_episode_steps"):
+            setattr(self, name, getattr(env, name))
+
+    def set_groups(self, slices):
+        self.slices = slices
+
+    def reset(self, seed):
+        return self.env.reset(seed)
+
+    def send(self, g, actions):
+        self.log.append(("send", g))
+        sl = self.slices[g]
+        self.steps[g] = self.env.step_range(sl.start, sl.stop - sl.start, actions)
+
+    def receive(self, g):
+        self.log.append(("receive", g))
+        return self.steps.pop(g)
+
+
+def test_a_group_is_sent_its_next_step_before_the_next_group_is_received() -> None:
+    cfg = build_config(overrides={**SMALL, "groups": 2})
+    spy = Spy(SafeVectorEnv(cfg.task, 4))
+    trainer = Trainer(cfg, spy)
+    trainer.collect(3)
+    # Group 1's step is in flight while group 0's answer is handled and its next step sent.
+    assert spy.log == [("send", 0), ("send", 1),
+                       ("receive", 0), ("send", 0), ("receive", 1), ("send", 1),
+                       ("receive", 0), ("send", 0), ("receive", 1), ("send", 1),
+                       ("receive", 0), ("receive", 1)]  # nothing left in flight
+    # And it trains exactly as the in-process env does with the same groups.
+    plain = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    plain.collect(3)
+    assert all(np.array_equal(a, b) for a, b in zip(plain.buffer.obs, trainer.buffer.obs))
+    assert all(np.array_equal(a, b) for a, b in zip(plain.buffer.act, trainer.buffer.act))
+
+
+def test_one_group_draws_exactly_what_plain_lockstep_draws() -> None:
+    """G = 1 is the loop as it was: one policy call over all envs per step, the sample
+    generator's stream unchanged, written out here as the reference."""
+    import torch
+
+    cfg = build_config(overrides={**SMALL, "groups": 1})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    trainer.collect(20)
+    ref = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    ref.reset_envs()
+    for t in range(20):
+        obs = ref._obs_norm
+        with torch.no_grad():
+            act, _ = ref.policy.sample(torch.as_tensor(obs, dtype=torch.float32),
+                                       ref.sample_gen)
+        step = ref.env.step(act.numpy().astype(np.float64))
+        ref.normalizer.update(step.observations)
+        ref._obs_norm = ref.normalizer.normalize(step.observations)
+        assert np.array_equal(trainer.buffer.act[t], act.numpy()), t
+        assert np.array_equal(trainer.buffer.obs[t], obs), t
+
+
+@pytest.mark.parametrize("groups", [2, 4])
+def test_groups_change_the_draws_but_same_groups_same_metrics(groups: int) -> None:
+    cfg = build_config(overrides={**SMALL, "groups": groups})
+    first = deterministic(Trainer(cfg, SafeVectorEnv(cfg.task, 4)).train())
+    again = deterministic(Trainer(cfg, SafeVectorEnv(cfg.task, 4)).train())
+    one = deterministic(Trainer(build_config(overrides={**SMALL, "groups": 1}),
+                                SafeVectorEnv(cfg.task, 4)).train())
+    assert first == again
+    assert first != one  # its own streams and normaliser order: another run, as documented
+
+
+def test_resume_with_groups_continues_exactly(tmp_path: Path) -> None:
+    cfg = build_config(overrides={**SMALL, "groups": 2})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    trainer.train(epochs=1)
+    path = save_trainer(trainer, tmp_path / "ck.safetensors")
+    fresh = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    resume_trainer(fresh, path)
+    trainer.train(epochs=1)
+    fresh.train(epochs=1)
+    assert deterministic(fresh.history) == deterministic(trainer.history[-1:])
+    other = Trainer(build_config(overrides={**SMALL, "groups": 1}), SafeVectorEnv(cfg.task, 4))
+    with pytest.raises(ConfigError, match="groups 2 in the checkpoint, 1 now"):
+        resume_trainer(other, path)
+
+
+def read_progress(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in row.items() if not k.startswith("Time/")}
+                for row in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("groups", [2, 4])
+def test_ros_with_one_and_two_sims_equals_inprocess_with_the_same_groups(
+        tmp_path: Path, groups: int) -> None:
+    """G = 2 over two sims gives each sim one whole group; G = 4 gives each two. (G = 1 is
+    tests/test_ros_nodes.py::test_ros_mode_equals_inprocess_with_one_and_two_sims.)"""
+    def cmd(name: str, *extra: str) -> list[str]:
+        return [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs", "2",
+                "--steps-per-epoch", "800", "--num-envs", "4", "--set", "critic_iters=2",
+                "--groups", str(groups), "--out", str(tmp_path / name), *extra]
+
+    runs = {name: subprocess.Popen(cmd(name, *extra), stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True)
+            for name, extra in (("ros1", ("--sim-nodes", "1")), ("ros2", ("--sim-nodes", "2")),
+                                ("local", ("--inprocess",)))}
+    try:
+        outputs = {name: run.communicate(timeout=300) for name, run in runs.items()}
+    finally:
+        for run in runs.values():
+            run.kill()
+    for name, run in runs.items():
+        assert run.returncode == 0, (name, *outputs[name])
+        assert f"env groups: {groups}" in outputs[name][0], outputs[name][0]
+    local = read_progress(tmp_path / "local" / "progress.csv")
+    for name in ("ros1", "ros2"):
+        assert read_progress(tmp_path / name / "progress.csv") == local, name
