@@ -27,6 +27,7 @@ from espo_ros.record.fields import (  # noqa: F401 - f64 is the nodes' helper to
     step_fields,
 )
 from espo_ros.record.metadata import RUN_INFO_SIGNED, run_info_fields
+from espo_ros.ros.fast_cdr import all_finite, serialize
 
 M = TypeVar("M")
 
@@ -81,6 +82,27 @@ def msg_to_step(msg: StepBatch) -> VectorStep:
     )
 
 
+def step_bytes(step: VectorStep, step_index: int, sim_id: str, stamp_ns: int,
+               session_id: int = NO_SESSION, signer: Signer | None = None,
+               first_env: int = 0) -> bytes:
+    """The StepBatch of :func:`step_to_msg` as CDR bytes, for a raw publish (no message
+    built in Python, none converted in C: bench/results/round_trip.md)."""
+    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id, first_env)
+    if signer is not None and signer.enabled:
+        signer.sign(STEP_BATCH_TYPE, fields, STEP_SIGNED)
+    return serialize(StepBatch, fields)
+
+
+def command_bytes(actions: np.ndarray, step_index: int, stamp_ns: int,
+                  session_id: int = NO_SESSION, signer: Signer | None = None,
+                  first_env: int = 0) -> bytes:
+    """The CommandBatch of :func:`command_msg` as CDR bytes, for a raw publish."""
+    fields = command_fields(actions, step_index, stamp_ns, session_id, first_env)
+    if signer is not None and signer.enabled:
+        signer.sign(COMMAND_BATCH_TYPE, fields, COMMAND_SIGNED)
+    return serialize(CommandBatch, fields)
+
+
 def command_msg(actions: np.ndarray, step_index: int, stamp_ns: int | None = None,
                 session_id: int = NO_SESSION, signer: Signer | None = None,
                 first_env: int = 0) -> CommandBatch:
@@ -110,8 +132,8 @@ def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
     if len(msg.actions) != num_envs * act_dim:
         return (f"wrong length {len(msg.actions)} of actions: expected "
                 f"num_envs*act_dim = {num_envs * act_dim}")
-    actions = np.frombuffer(msg.actions, dtype=np.float64)
-    if not np.all(np.isfinite(actions)):
+    if not all_finite(msg.actions):
+        actions = np.frombuffer(msg.actions, dtype=np.float64)
         bad = int(np.count_nonzero(~np.isfinite(actions)))
         return f"{bad} non-finite action value(s) (NaN or inf): expected finite numbers"
     return None
@@ -151,10 +173,9 @@ def check_answer(msg: StepBatch, spec: Mapping[str, Any], session_id: int,
         if len(getattr(msg, name)) != want:
             return "length", f"wrong length {len(getattr(msg, name))} of {name}: expected {want}"
     for name in ("observations", "rewards", "costs", "final_observations"):
-        values = np.frombuffer(getattr(msg, name), dtype=np.float64)
-        if not np.all(np.isfinite(values)):
+        if not all_finite(getattr(msg, name)):
             return "non-finite", f"non-finite {name} (NaN or inf): expected finite numbers"
-    if np.any(np.frombuffer(msg.costs, dtype=np.float64) < 0):
+    if msg.costs and min(msg.costs) < 0:  # finite here: min is exact, and cheap
         return "negative cost", "negative cost: expected costs >= 0"
     ids = list(msg.final_env_ids)
     if ids != sorted(set(ids)) or (ids and ids[-1] >= n):
