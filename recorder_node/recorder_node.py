@@ -1,7 +1,9 @@
 """recorder_node: records a run's topics to one MCAP file, as the CDR bytes that arrived.
 
-Subscribes with raw=True (no deserialisation on the hot path unless key_file is set),
-writes with the ROS-free RunRecorder, flushes on a timer, fsyncs when a policy arrives,
+Subscribes with raw=True (no deserialisation on the hot path unless key_file is set) and
+takes what arrived in batches (BatchExecutor: one wake-up per burst, batch_period apart,
+not one executor wake-up per message; docs/recording.md, "What recording costs"); writes
+with the ROS-free RunRecorder, flushes on a timer, fsyncs when a policy arrives,
 finishes on SIGINT/SIGTERM (ignoring further ones until the file is done), and reports per
 topic what it received, wrote, found missing in the step sequence of the run's own session
 and received from outside it (foreign: other sessions; with key_file also messages without
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -53,8 +56,10 @@ from espo_ros.record.metadata import (
 )
 from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.writer import RunRecorder
+from espo_ros.ros.batch_spin import BatchExecutor
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import message_class, offered_profile, rclpy_qos
+from espo_ros.ros.taker import NeverExecuted
 
 
 def read_metadata_file(path: str) -> dict[str, str]:
@@ -85,6 +90,9 @@ class RecorderNode(Node):
             description="JSON file of the run metadata record (espo_run)", **ro))
         flush_period = declare_seconds(self, "flush_period", 1.0, "seconds between flushes of "
                                        "the open chunk to disk", 0.01, 3600.0)
+        self.batch_period = declare_seconds(
+            self, "batch_period", BATCH_PERIOD, "seconds a wake-up lets the rest of a burst "
+            "arrive before taking it (the reader history holds it)", 0.0, 1.0)
         self.declare_parameter("compression", "zstd", ParameterDescriptor(
             description="zstd, lz4 or none", **ro))
         self.declare_parameter("heartbeat_file", "", ParameterDescriptor(
@@ -113,11 +121,18 @@ class RecorderNode(Node):
                         "action, a robot's joint states)", **ro))
         self.topics += extra_topics(self.get_parameter_or(
             "extra_topics", Parameter("extra_topics", value=[])).value)
+        # Taken by _take_all (BatchExecutor), never by rclpy's executor, which rebuilds its
+        # wait set in Python at each of its wake-ups. No QoS event handlers: they wake it too.
+        never = NeverExecuted()
+        self.readers = []
         for topic in self.topics:
             # A deep reader history: a recorder that falls behind for a moment must not drop.
-            self.create_subscription(message_class(topic.type_name), topic.name,
-                                     self._callback(topic),
-                                     rclpy_qos(topic.qos, min_depth=RECORDER_HISTORY), raw=True)
+            sub = self.create_subscription(
+                message_class(topic.type_name), topic.name, _not_called,
+                rclpy_qos(topic.qos, min_depth=RECORDER_HISTORY), raw=True,
+                callback_group=never,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+            self.readers.append((sub, self._callback(topic)))
         self.heartbeat = self.get_parameter("heartbeat_file").value
         if self.heartbeat:
             Path(self.heartbeat).touch()
@@ -187,13 +202,27 @@ class RecorderNode(Node):
                 "message with the run's session id would be counted as the run's")
         self.writer.add_metadata(RUN_METADATA, meta)  # now: a crash keeps it too
 
+    def _take_all(self) -> None:
+        """Everything that has arrived, written in order of arrival."""
+        batch = []
+        for sub, on_message in self.readers:
+            with sub.handle:
+                while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    batch.append((taken[1]["received_timestamp"], on_message, taken))
+        batch.sort(key=lambda item: item[0])  # stable: one topic keeps its order
+        for _, on_message, (data, info) in batch:
+            on_message(data, info)
+
     def _on_timer(self) -> None:
+        self._take_all()  # the flushed chunk holds all that arrived until now
         self.writer.flush()
         if self.heartbeat:
             os.utime(self.heartbeat)  # after the flush: a write that hangs stops the beat
 
     def finish(self) -> dict[str, str]:
         """The loss report, written into the file with its summary and footer."""
+        if not self.writer.finished:
+            self._take_all()  # what arrived since the last take: the learner's last messages
         report = self.gaps.report(self.writer.message_counts, self.run_session)
         if not self.writer.finished:
             self.writer.add_metadata(RECORDING_REPORT, report)
@@ -220,6 +249,17 @@ def extra_topics(entries: list[str]) -> list[Topic]:
     return topics
 
 
+BATCH_PERIOD = 0.02
+"""At most 50 wake-ups a second however fast the run goes; the reader history
+(RECORDER_HISTORY messages per topic) holds hundreds of batch periods."""
+SERVICE_PERIOD = 0.25
+"""Seconds between runs of the node's timers (flush, heartbeat) and services."""
+
+
+def _not_called(_data: bytes) -> None:
+    raise AssertionError("taken by RecorderNode._take_all, never by an executor")
+
+
 SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED}
 """The session-scoped types and their signed fields (what a MAC check deserialises)."""
 
@@ -233,17 +273,20 @@ def hold_stop_signals() -> None:
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "recorder_node", __doc__, [
-            "output", "sim_namespaces", "metadata_file", "flush_period", "compression",
-            "heartbeat_file", "key_file", "extra_topics"]):
+            "output", "sim_namespaces", "metadata_file", "flush_period", "batch_period",
+            "compression", "heartbeat_file", "key_file", "extra_topics"]):
         return EXIT_OK
     # SIGINT and SIGTERM both shut the context down, so spin returns and the file finishes.
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.ALL)
     node = None
+    executor = None
     failure: OSError | None = None
     code = EXIT_OK
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        executor = BatchExecutor([sub for sub, _ in node.readers], node._take_all,
+                                 node.batch_period, SERVICE_PERIOD, context=node.context)
+        rclpy.spin(node, executor=executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except OSError as err:  # disk full (ENOSPC), file size limit (EFBIG), I/O error
@@ -261,6 +304,8 @@ def main(args: list[str] | None = None) -> int:
             raise
     finally:
         hold_stop_signals()
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             code = finish_file(node, failure) or code
             node.destroy_node()
