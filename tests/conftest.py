@@ -12,13 +12,43 @@ from pathlib import Path
 
 import pytest
 
+from espo_ros.run import domain as dom
+
 REPO = Path(__file__).resolve().parent.parent
 
+
+def _session_domain() -> str:
+    """This test process's ROS domain: ROS_DOMAIN_ID if the user set it, else a free one.
+
+    Under pytest-xdist (``-n N``) every worker needs a domain of its own, or its nodes would
+    answer the other worker's tests: worker i picks among the domains d with d % N == i (a
+    ROS_DOMAIN_ID=D the user set gives D + i). The controller's own pick reaches the workers
+    through the environment, so PICKED marks it to tell it apart from the user's.
+    """
+    given = os.environ.get("ROS_DOMAIN_ID")
+    worker = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", ... only in a worker
+    index = int(worker[2:]) if worker else 0
+    if given and given != os.environ.get(PICKED):
+        return str(int(given) + index)
+    count = int(os.environ["PYTEST_XDIST_WORKER_COUNT"]) if worker else 1
+    candidates = [d for d in dom.AUTO_DOMAINS if d % count == index]
+    random.SystemRandom().shuffle(candidates)
+    ports = dom.bound_udp_ports() or set()  # unreadable: the first at random, unchecked
+    free = [d for d in candidates if not dom.busy_ports(d, ports)]
+    os.environ[PICKED] = str((free or candidates)[0])
+    return os.environ[PICKED]
+
+
 # Before anything imports rclpy: a domain of this run's own, nothing leaves the machine.
-os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+PICKED = "ESPO_TEST_PICKED_DOMAIN"
+os.environ["ROS_DOMAIN_ID"] = _session_domain()
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ["PYTHONUNBUFFERED"] = "1"
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Workers share the cores: one torch intra-op thread each (as every run sets it,
+    # torch_threads), not one per core in each, which spin-waits on a busy machine.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def node_executable(name: str) -> str:
