@@ -3,7 +3,7 @@
 #
 #   make setup            # .venv from nothing (idempotent; a no-op run takes seconds)
 #   make lint             # setup, then ruff (style, import order) and import-linter (layers)
-#   make test             # setup, then pytest (every test)
+#   make test             # setup, then pytest (every test, 2 workers)
 #   make test-fast        # setup, then the tests that need no ROS process and no long run
 #   make demo             # setup, then a short training run over ROS 2
 #   make mutation         # setup, then the named mutations of the algorithm code (tools/mutation.py)
@@ -78,8 +78,12 @@ lint: setup
 	$(V)/bin/ruff check .
 	$(V)/bin/lint-imports
 
+# Two pytest-xdist workers, each with a ROS domain of its own (tests/conftest.py); a file's
+# tests stay on one worker (loadfile: module fixtures are built once, in order). Serially:
+# make test TEST_WORKERS=0. docs/testing.md, "The suite's time".
+TEST_WORKERS ?= 2
 test: setup
-	$(VPY) -m pytest -q --durations=25 tests
+	$(VPY) -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile tests
 
 test-fast: setup
 	$(VPY) -m pytest -q -m "not ros and not slow" tests
