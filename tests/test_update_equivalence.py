@@ -1,5 +1,6 @@
 """The update's fast paths (espo_ros/algo/networks.py: adam_step, clip_grad_norm, add_l2_grad,
-zero_grad) give the same bits as torch's stock optimiser, clip and autograd (issue 12, item 5).
+zero_grad, mse_grads, FlatAdam / flat_adam_step) give the same bits as torch's stock
+optimiser, clip and autograd (issue 12, item 5).
 
 Each helper is checked against the torch function it replaces on random tensors, and whole
 updates of every algorithm are checked against a Trainer whose critic step is the
@@ -24,8 +25,10 @@ from espo_ros.algo.networks import (
     adam_step,
     add_l2_grad,
     clip_grad_norm,
+    flat_adam_step,
     mlp,
     mlp_forward,
+    mse_grads,
     zero_grad,
 )
 from espo_ros.algo.trainer import Trainer
@@ -137,6 +140,60 @@ def test_mlp_forward_equals_the_modules_call_with_its_gradients(activation: str)
     assert same_bits(list(g_out), list(g_ref))
 
 
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize(("sizes", "n"), [([15, 64, 64, 1], 128), ([15, 64, 64, 1], 32),
+                                          ([7, 33, 17, 1], 50), ([5, 8, 1], 3), ([9, 1], 10)])
+def test_mse_grads_equal_autograd_bit_for_bit(activation: str, sizes: list[int], n: int) -> None:
+    torch.manual_seed(n)
+    net = mlp(sizes, activation)
+    x, target = torch.randn(n, sizes[0]) * 2, torch.randn(n) * 20
+    written = mse_grads(net, x, target)
+    assert written is not None
+    ref = ((net(x).squeeze(-1) - target) ** 2).mean()
+    assert same_bits([written[0]], [ref])
+    assert same_bits(written[1], list(torch.autograd.grad(ref, list(net.parameters()))))
+
+
+def test_mse_grads_refuse_what_they_do_not_write_out() -> None:
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Sigmoid(), torch.nn.Linear(4, 1))
+    assert mse_grads(net, torch.zeros(5, 3), torch.zeros(5)) is None
+    assert mse_grads(mlp([3, 4, 2], "tanh"), torch.zeros(5, 3), torch.zeros(5)) is None
+    assert mse_grads(mlp([3, 1], "tanh"), torch.zeros(3), torch.zeros(())) is None
+
+
+@pytest.mark.parametrize(("sizes", "n", "l2", "max_norm"), [
+    ((15, (64, 64)), 128, 1e-3, 40.0), ((5, (16, 16)), 64, 1e-3, 0.5),
+    ((7, (33, 17)), 50, 0.0, 1e9), ((11, (64, 64)), 64, 0.0, 0.05)])
+def test_flat_adam_step_equals_the_per_tensor_step_bit_for_bit(
+        sizes: tuple, n: int, l2: float, max_norm: float) -> None:
+    """Odd sizes (unaligned views), clipping on and off, l2 on and off, a checkpoint round
+    trip of torch's state halfway (the flat buffers are rebuilt from it)."""
+    gen = torch.Generator().manual_seed(n)
+    net = Critic(sizes[0], sizes[1], "tanh")
+    ref_net = copy.deepcopy(net)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    ref = torch.optim.Adam(ref_net.parameters(), lr=3e-3)
+    obs, target = torch.randn(1000, sizes[0], generator=gen) * 3, torch.randn(1000) * 30
+    ref_params = list(ref_net.parameters())
+    for step in range(200):
+        idx = torch.randperm(1000, generator=gen)[:n]
+        loss, grads = mse_grads(net.net, obs[idx], target[idx])
+        flat_adam_step(opt, loss, max_norm, l2, grads)
+        ref_loss = ((ref_net(obs[idx]) - target[idx]) ** 2).mean()
+        zero_grad(ref_params)
+        ref_loss.backward()
+        if l2:
+            add_l2_grad(ref_params, l2)
+        clip_grad_norm(ref_params, max_norm)
+        adam_step(ref)
+        assert loss.item() == ref_loss.item()
+        if step == 100:
+            opt.load_state_dict(copy.deepcopy(ref.state_dict()))
+    assert same_bits(params_of(net), ref_params)
+    for p, q in zip(net.parameters(), ref_params):
+        assert same_bits(list(opt.state[p].values()), list(ref.state[q].values()))
+
+
 class NoisyEnv:
     """Random observations; reward and cost depend on the action, episodes of 10 steps."""
 
@@ -184,6 +241,14 @@ class StockTrainer(Trainer):
         return loss.item()
 
 
+def stock_adam_step(opt: torch.optim.Adam, loss: torch.Tensor, max_norm: float) -> None:
+    """PPO/CUP's actor step the straightforward way: backward, torch's clip, Optimizer.step."""
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], max_norm)
+    opt.step()
+
+
 def run(trainer_cls: type[Trainer], algo: str) -> tuple[list[dict], list[torch.Tensor]]:
     cfg = build_config(overrides={
         "algo": algo, "hidden_sizes": [16, 16], "num_envs": 4, "steps_per_epoch": 256,
@@ -199,9 +264,7 @@ def run(trainer_cls: type[Trainer], algo: str) -> tuple[list[dict], list[torch.T
 def test_every_algorithms_updates_equal_the_stock_torch_ones_bit_for_bit(
         algo: str, monkeypatch: pytest.MonkeyPatch) -> None:
     rows, params = run(Trainer, algo)
-    stock = {"adam_step": lambda opt: opt.step(),
-             "clip_grad_norm": torch.nn.utils.clip_grad_norm_,
-             "zero_grad": lambda ps: [setattr(p, "grad", None) for p in ps]}
+    stock = {"flat_adam_step": stock_adam_step}
     for module in (policy_steps_module, cup_module):
         for name, fn in stock.items():
             monkeypatch.setattr(module, name, fn)

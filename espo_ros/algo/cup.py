@@ -16,7 +16,7 @@ import torch
 from espo_ros.algo.buffer import Batch
 from espo_ros.algo.cost_rules import Lagrangian
 from espo_ros.algo.manipulation import REWARD
-from espo_ros.algo.networks import GaussianPolicy, adam_step, clip_grad_norm, zero_grad
+from espo_ros.algo.networks import GaussianPolicy, flat_adam_step
 from espo_ros.algo.policy_steps import Directions, PolicyStep, PPOStep
 from espo_ros.algo.trpo import mean_kl
 from espo_ros.config import TrainConfig
@@ -52,7 +52,7 @@ class CUPStep(PPOStep):
         with torch.no_grad():
             dist = policy.distribution(batch.obs)
             mid_mean, mid_std = dist.loc.clone(), dist.scale.clone()
-        n, params_now = batch.obs.shape[0], list(policy.parameters())
+        n = batch.obs.shape[0]
         for _ in range(cfg.ppo_iters):  # CUP.yaml update_iters 40, batch_size 64
             perm = torch.randperm(n, generator=self.shuffle)
             finite = True
@@ -62,10 +62,7 @@ class CUPStep(PPOStep):
                 finite = bool(torch.isfinite(loss))
                 if not finite:
                     break
-                zero_grad(params_now)
-                loss.backward()
-                clip_grad_norm(params_now, cfg.max_grad_norm)
-                adam_step(self.opt)
+                flat_adam_step(self.opt, loss, cfg.max_grad_norm)
             if not (finite and all(bool(torch.isfinite(p).all()) for p in policy.parameters())):
                 params, opt_state = self._before
                 with torch.no_grad():

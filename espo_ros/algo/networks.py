@@ -138,6 +138,182 @@ def adam_step(opt: torch.optim.Adam) -> None:
                                     [-(lr / (1 - beta1 ** t)) for t in counts])
 
 
+def _mse_plan(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor, bool | None]] | None:
+    """[(weight, bias, True: tanh / False: relu / None: last)] of Linear, activation, ...,
+    Linear; None for any other net."""
+    layers = list(net)
+    if len(layers) % 2 == 0 or any(
+            type(m) is not (nn.Linear if i % 2 == 0 else type(m)) for i, m in enumerate(layers)):
+        return None
+    plan: list[tuple[torch.Tensor, torch.Tensor, bool | None]] = []
+    for i in range(0, len(layers), 2):
+        lin, act = layers[i], layers[i + 1] if i + 1 < len(layers) else None
+        if lin.bias is None or (act is not None and type(act) not in (nn.Tanh, nn.ReLU)):
+            return None
+        plan.append((lin.weight, lin.bias, None if act is None else type(act) is nn.Tanh))
+    return plan
+
+
+def mse_grads(net: nn.Sequential, x: torch.Tensor, target: torch.Tensor
+              ) -> tuple[torch.Tensor, list[torch.Tensor]] | None:
+    """``mean((net(x).squeeze(-1) - target) ** 2)`` and its gradients by the net's
+    parameters, written out with the kernels and layouts autograd's formulas use (addmm's
+    bias sum_to, mm_mat2_backward of a transposed weight, mm_mat1_backward, tanh_backward,
+    threshold_backward, pow_backward's grad * (2 * d), mean's 1/n), so the same bits as
+    ``torch.autograd.grad`` (tests/test_update_equivalence.py) without recording a graph and
+    running the engine, which cost more than the arithmetic for a critic's minibatch. None
+    where the net holds another layer or the input is not a 2-D batch (then autograd)."""
+    plan = _mse_plan(net)
+    if plan is None or x.dim() != 2:
+        return None
+    with torch.no_grad():
+        inputs, outs = [], []  # each Linear's input; each activation's output
+        h = x
+        for weight, bias, tanh in plan:
+            inputs.append(h)
+            h = F.linear(h, weight, bias)
+            if tanh is not None:
+                h = torch.tanh(h) if tanh else torch.relu(h)
+                outs.append(h)
+        if h.shape[1] != 1:
+            return None
+        diff = h.squeeze(-1) - target
+        loss = (diff ** 2).mean()
+        # mean's grad / n (each element 1/n, here broadcast), then pow's grad * (2 * diff).
+        g = ((torch.ones_like(loss) / diff.numel()) * (2.0 * diff)).unsqueeze(-1)
+        grads: list[torch.Tensor] = []
+        for k in range(len(plan) - 1, -1, -1):
+            weight, bias, _ = plan[k]
+            grads.append(g.sum(0, keepdim=True).view(bias.shape))
+            grads.append(g.t().mm(inputs[k]))
+            if k:
+                g = g.mm(weight)
+                g = (torch.ops.aten.tanh_backward(g, outs[k - 1]) if plan[k - 1][2]
+                     else torch.ops.aten.threshold_backward(g, outs[k - 1], 0))
+        grads.reverse()  # [b_L, W_L, ..., b_1, W_1] -> the parameters' order
+    return loss, grads
+
+
+class FlatAdam:
+    """One backward, the optional l2 gradient, the norm clip and Adam of one optimiser's
+    parameters (one group) on flat buffers: the parameters, Adam's moments and the gradient
+    are each one contiguous tensor, so every elementwise step is one kernel instead of one
+    per tensor. The arithmetic is add_l2_grad + clip_grad_norm + adam_step's, element by
+    element (the norms are still taken per tensor, then of their stack, as torch does), so
+    the same bits (tests/test_update_equivalence.py). The parameters become views of the flat
+    buffer and Adam's state entries views of its flat moments: torch's own state, so
+    checkpoints and load_state_dict work as before; whatever replaces a parameter's storage or
+    a state entry (load_state_dict, .to()) is seen at the next step and the buffers rebuilt."""
+
+    def __init__(self, opt: torch.optim.Adam):
+        self.opt = opt
+        self.group = opt.param_groups[0]
+        self.param_list = self.group["params"]
+        self.params: list[torch.Tensor] = list(self.group["params"])
+        self.sizes = [p.numel() for p in self.params]
+        self.flat_p = self.flat_s = self.flat_m = self.flat_v = torch.empty(0)
+        self.ptrs: list[int] = []
+        self.state: object = None  # the opt.state the moments were made views in
+        self.moments: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+
+    def usable(self) -> bool:
+        g = self.group
+        return (len(self.opt.param_groups) == 1 and self.opt.param_groups[0] is g
+                and g["params"] is self.param_list and len(self.param_list) == len(self.params)
+                and not (g["amsgrad"] or g["weight_decay"] or g["maximize"] or g["capturable"]
+                         or g["differentiable"] or g["fused"] or torch.is_tensor(g["lr"]))
+                and torch.get_default_dtype() == torch.float32)
+
+    def _adopt(self) -> bool:
+        """Makes the parameters and the state views of flat buffers where they are not yet;
+        False where that cannot be (a dtype, differing step counts: the per-tensor path)."""
+        if [p.data_ptr() for p in self.params] != self.ptrs:
+            if not all(p.dtype == torch.float32 and p.layout == torch.strided
+                       for p in self.params):
+                return False
+            self.flat_p = torch.cat([p.detach().reshape(-1) for p in self.params])
+            for p, view in zip(self.params, self._views(self.flat_p)):
+                p.data = view
+            self.ptrs = [p.data_ptr() for p in self.params]
+        state = self.opt.state
+        if state is self.state and all(
+                s.get("step") is m[0] and s.get("exp_avg") is m[1] and s.get("exp_avg_sq") is m[2]
+                for s, m in zip([state[p] for p in self.params], self.moments)):
+            return True
+        states = [state[p] for p in self.params]
+        if all(not s for s in states):  # Adam._init_group's lazy state
+            for p, s in zip(self.params, states):
+                s["step"] = torch.tensor(0.0, dtype=torch.float32)
+                s["exp_avg"], s["exp_avg_sq"] = torch.zeros_like(p), torch.zeros_like(p)
+        elif not all(s for s in states) or len({float(s["step"]) for s in states}) != 1:
+            self.state = None
+            return False
+        self.flat_s = torch.stack([s["step"].to(torch.float32) for s in states])
+        self.flat_m = torch.cat([s["exp_avg"].reshape(-1) for s in states])
+        self.flat_v = torch.cat([s["exp_avg_sq"].reshape(-1) for s in states])
+        for i, (s, m, v) in enumerate(zip(states, self._views(self.flat_m),
+                                          self._views(self.flat_v))):
+            s["step"], s["exp_avg"], s["exp_avg_sq"] = self.flat_s[i], m, v
+        self.state = state
+        self.moments = [(s["step"], s["exp_avg"], s["exp_avg_sq"]) for s in states]
+        return True
+
+    def _views(self, flat: torch.Tensor) -> list[torch.Tensor]:
+        return [v.view_as(p) for v, p in zip(torch.split(flat, self.sizes), self.params)]
+
+    def step(self, loss: torch.Tensor, max_norm: float, l2: float = 0.0,
+             grads: list[torch.Tensor] | None = None) -> None:
+        """Adam on d loss / d params (``grads`` where given; + l2 * 2 p where l2), the
+        gradient norm clipped."""
+        if not (self.usable() and self._adopt()):
+            zero_grad(self.params)
+            if grads is None:
+                loss.backward()
+            else:
+                for p, g in zip(self.params, grads):
+                    p.grad = g
+            if l2:
+                add_l2_grad(self.params, l2)
+            clip_grad_norm(self.params, max_norm)
+            adam_step(self.opt)
+            return
+        if grads is None:
+            grads = list(torch.autograd.grad(loss, self.params))
+        with torch.no_grad():
+            flat_g = torch.cat([g.reshape(-1) for g in grads])
+            if l2:  # add_l2_grad's products on the flat tensor
+                flat_g.add_(torch.mul(self.flat_p, 2.0).mul_(l2))
+            # clip_grad_norm's: per-tensor norms (the views), their norm, the coefficient.
+            norms = torch._foreach_norm(torch.split(flat_g, self.sizes), 2.0)
+            total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
+            clamped = torch.clamp(float(max_norm) / (total_norm + 1e-6), max=1.0)
+            if float(clamped) != 1.0:
+                flat_g.mul_(clamped)
+            # adam_step's, one kernel each (the step counts too: one view each in flat_s).
+            beta1, beta2 = self.group["betas"]
+            lr, eps = self.group["lr"], self.group["eps"]
+            self.flat_s.add_(1)
+            t = self.flat_s[0].item()
+            self.flat_m.lerp_(flat_g, 1 - beta1)
+            self.flat_v.mul_(beta2)
+            self.flat_v.addcmul_(flat_g, flat_g, value=1 - beta2)
+            denom = self.flat_v.sqrt()
+            denom.div_((1 - beta2 ** t) ** 0.5)
+            denom.add_(eps)
+            self.flat_p.addcdiv_(self.flat_m, denom, value=-(lr / (1 - beta1 ** t)))
+
+
+def flat_adam_step(opt: torch.optim.Adam, loss: torch.Tensor, max_norm: float,
+                   l2: float = 0.0, grads: list[torch.Tensor] | None = None) -> None:
+    """``FlatAdam(opt).step(loss, max_norm, l2)`` with the optimiser's FlatAdam kept on it
+    (an attribute: it lives and is copied with the optimiser; state_dict ignores it)."""
+    flat = getattr(opt, "_espo_flat_adam", None)
+    if flat is None or flat.opt is not opt:
+        flat = FlatAdam(opt)
+        opt._espo_flat_adam = flat  # noqa: SLF001 - our own attribute
+    flat.step(loss, max_norm, l2, grads)
+
+
 class RunningNormalizer:
     """Running mean/variance (parallel Welford), clipped output; float64 statistics."""
 

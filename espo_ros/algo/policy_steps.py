@@ -15,7 +15,7 @@ import torch
 from espo_ros.algo.buffer import Batch
 from espo_ros.algo.manipulation import cosine, is_conflict
 from espo_ros.algo.metrics import Metrics
-from espo_ros.algo.networks import GaussianPolicy, adam_step, clip_grad_norm, zero_grad
+from espo_ros.algo.networks import GaussianPolicy, flat_adam_step
 from espo_ros.algo.trpo import (
     LineSearchResult,
     fisher_vector_product,
@@ -195,7 +195,6 @@ class PPOStep(PolicyStep):
         # Kept to undo the passes if a loss turns non-finite (an overflowing ratio).
         params = [p.detach().clone() for p in self.policy.parameters()]
         opt_state = copy.deepcopy(self.opt.state_dict())
-        params_now = list(self.policy.parameters())
         self.non_finite = False
         for _ in range(cfg.ppo_iters):
             perm = torch.randperm(n, generator=self.shuffle)
@@ -210,10 +209,7 @@ class PPOStep(PolicyStep):
                 loss = -surr.mean()
                 if not bool(torch.isfinite(loss)):
                     break
-                zero_grad(params_now)
-                loss.backward()
-                clip_grad_norm(params_now, cfg.max_grad_norm)
-                adam_step(self.opt)
+                flat_adam_step(self.opt, loss, cfg.max_grad_norm)
                 loss_val = loss.item()
             if not (bool(torch.isfinite(loss))
                     and all(bool(torch.isfinite(p).all()) for p in self.policy.parameters())):

@@ -21,13 +21,12 @@ from espo_ros.algo.cost_rules import CostRule
 from espo_ros.algo.manipulation import SampleManipulation
 from espo_ros.algo.metrics import Metrics, merge_metrics
 from espo_ros.algo.networks import (
+    Critic,
     GaussianPolicy,
     RunningNormalizer,
-    adam_step,
-    add_l2_grad,
-    clip_grad_norm,
+    flat_adam_step,
+    mse_grads,
     seeded_networks,
-    zero_grad,
 )
 from espo_ros.algo.policy_steps import Directions, PolicyStep
 from espo_ros.algo.registry import COST_RULES, POLICY_STEPS
@@ -250,16 +249,13 @@ class Trainer:
     def critic_step(self, critic: torch.nn.Module, opt: torch.optim.Optimizer,
                     obs: torch.Tensor, target: torch.Tensor, idx: torch.Tensor) -> float:
         """One Adam step on MSE + critic_l2 * |params|^2 (every parameter, biases too, as
-        OmniSafe's use_critic_norm and CMORL's weight decay), gradient norm clipped. The l2
-        term's gradient is added directly and the clip and Adam are torch's own arithmetic
-        without their per-call overhead (networks.py): the same bits, a faster step."""
-        params = list(critic.parameters())
-        loss = ((critic(obs[idx]) - target[idx]) ** 2).mean()
-        zero_grad(params)
-        loss.backward()
-        add_l2_grad(params, self.cfg.critic_l2)
-        clip_grad_norm(params, self.cfg.max_grad_norm)
-        adam_step(opt)
+        OmniSafe's use_critic_norm and CMORL's weight decay), gradient norm clipped. The MSE's
+        gradients are written out, the l2 term's added directly, the clip and Adam run on flat
+        buffers, all torch's own arithmetic (networks.py): the same bits, a faster step."""
+        x, y = obs[idx], target[idx]
+        written = mse_grads(critic.net, x, y) if isinstance(critic, Critic) else None
+        loss, grads = written if written else (((critic(x) - y) ** 2).mean(), None)
+        flat_adam_step(opt, loss, self.cfg.max_grad_norm, self.cfg.critic_l2, grads)
         return loss.item()
 
     def critics_minibatch(self, batch: Batch, idx: torch.Tensor) -> tuple[float, float]:
