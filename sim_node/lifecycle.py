@@ -11,6 +11,8 @@ and ends the lease; shutdown frees everything and ends the process (exit 0).
 
 from __future__ import annotations
 
+import functools
+import threading
 import time
 from typing import TYPE_CHECKING
 
@@ -38,9 +40,19 @@ from espo_ros.protocol import NO_SESSION, Lease, RateLimit, Signer
 from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.node_help import parameter_error
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
+from espo_ros.ros.taker import SubscriptionTaker
 
 if TYPE_CHECKING:  # the parameters' type lives with their declaration, in sim_node.py
     from sim_node.sim_node import SimParams
+
+
+def _serving(transition):
+    """A transition holds node.serving: main's command loop never sees it half done."""
+    @functools.wraps(transition)
+    def run(self, state: State) -> TransitionCallbackReturn:
+        with self.serving:
+            return transition(self, state)
+    return run
 
 
 class SimLifecycle(LifecycleNode):
@@ -68,7 +80,13 @@ class SimLifecycle(LifecycleNode):
         # step; the answers of the last round, by step index, for commands sent again.
         self.groups: list[tuple[int, int]] = []
         self.group_base = 0
-        self.answers: dict[int, StepBatch] = {}
+        self.answers: dict[int, bytes] = {}  # StepBatch CDR, published again as it was
+        # Commands are taken by main's thread on a wait set of their own (sim_node.py
+        # serve_commands), everything else by the executor on another thread: the executor's
+        # Python wait-set rebuild is off the lockstep path (bench/results/round_trip.md).
+        self.command_taker = SubscriptionTaker(self)
+        self.command_sub = None
+        self.serving = threading.RLock()  # commands (main thread) vs resets and transitions
         self.report_limit = RateLimit(per_second=10)
         # From the start: a failed configure is reported here too (ChangeState has no text).
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -95,6 +113,7 @@ class SimLifecycle(LifecycleNode):
             raise ValueError(self.params_failure)
         return self.params
 
+    @_serving
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         self.failure = None
         try:
@@ -122,8 +141,8 @@ class SimLifecycle(LifecycleNode):
         self.clock_pub = (self.create_publisher(Clock, CLOCK, STEP_QOS)
                           if p.publish_clock else None)
         # Raw: the session is read by offset, so a foreign command is dropped undecoded.
-        sub = self.create_subscription(CommandBatch, LEARNER_COMMAND, self.on_command_bytes,
-                                       STEP_QOS, raw=True)
+        sub = self.command_sub = self.command_taker.subscribe(CommandBatch, LEARNER_COMMAND,
+                                                              STEP_QOS, raw=True)
         srv = self.create_service(Reset, SIM_RESET, self.on_reset)
         self.entities = [(self.destroy_publisher, self.step_pub), (self.destroy_service, srv),
                          (self.destroy_subscription, sub)] + (
@@ -132,6 +151,7 @@ class SimLifecycle(LifecycleNode):
                                "serving once active")
         return super().on_configure(state)
 
+    @_serving
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         # The EnvSpec only while active: a learner never connects to a sim that won't serve.
         self.spec_pub = self.create_publisher(EnvSpec, SIM_SPEC, LATCHED_QOS)
@@ -150,17 +170,20 @@ class SimLifecycle(LifecycleNode):
             f"waiting for commands on {self.resolve_topic_name(LEARNER_COMMAND)}")
         return super().on_activate(state)
 
+    @_serving
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self._stop_serving()
         self.get_logger().info("inactive: resets refused and commands dropped until "
                                "activated again (lease and step index kept)")
         return super().on_deactivate(state)
 
+    @_serving
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
         self._free()
         self.get_logger().info("cleaned up: envs closed, lease ended")
         return super().on_cleanup(state)
 
+    @_serving
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
         self._free()
         # A moment later, so that the ChangeState answer goes out before the node is gone;
@@ -169,6 +192,7 @@ class SimLifecycle(LifecycleNode):
                           clock=RosClock(clock_type=ClockType.STEADY_TIME))
         return super().on_shutdown(state)
 
+    @_serving
     def on_error(self, state: State) -> TransitionCallbackReturn:
         self._free()  # a transition raised: back to unconfigured with nothing held
         return super().on_error(state)
@@ -186,6 +210,9 @@ class SimLifecycle(LifecycleNode):
         for destroy, entity in self.entities:
             destroy(entity)
         self.entities = []
+        if self.command_sub is not None:
+            self.command_taker.subscriptions.remove(self.command_sub)
+            self.command_sub = None
         if self.lease is not None and self.lease.session != NO_SESSION:
             self.lease.release(self.lease.session)  # its envs are gone: it never steps again
         self.answers = {}

@@ -14,17 +14,18 @@ when one is given); a command sent again is answered again, never stepped twice.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from espo_msgs.msg import CommandBatch
 from espo_msgs.srv import Reset
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.serialization import deserialize_message
+from rclpy.exceptions import InvalidHandle, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 
 from espo_ros.config_ranges import MAX_GROUPS, SEED_LIMIT
@@ -46,8 +47,10 @@ from espo_ros.protocol import (
 )
 from espo_ros.record.fields import f64
 from espo_ros.record.metadata import sequence_key
-from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_to_msg
+from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_bytes
+from espo_ros.ros.fast_cdr import deserialize
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
+from espo_ros.ros.taker import SubscriptionTaker
 from sim_node.lifecycle import SimLifecycle
 
 
@@ -128,7 +131,7 @@ class SimNode(SimLifecycle):
             if session != self.lease.session or session == NO_SESSION:  # 0: not leased
                 self.reject(self.lease.refusal(session), index)
                 return
-            msg = deserialize_message(data, CommandBatch)
+            msg = deserialize(data, CommandBatch)
         except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
             self.reject("malformed: not a CommandBatch's bytes", -1)
             return
@@ -160,14 +163,16 @@ class SimNode(SimLifecycle):
             self.sim_time_ns += self.dt_ns
         if step.clipped_actions:
             self.clipped_total += step.clipped_actions
-        out = step_to_msg(step, msg.step_index, self.sim_id, self.sim_time_ns,
-                          self.lease.session, self.signer, first)
+        # CDR bytes, published raw: no StepBatch built in Python, none converted in C.
+        out = step_bytes(step, msg.step_index, self.sim_id, self.sim_time_ns,
+                         self.lease.session, self.signer, first)
         self.next_step += 1
         self.answers[msg.step_index] = out
         self.answers.pop(msg.step_index - len(self.groups), None)  # one round is kept
         self.step_pub.publish(out)
         if first == 0 and self.clock_pub is not None:
-            self.clock_pub.publish(Clock(clock=out.header.stamp))
+            sec, nanosec = divmod(self.sim_time_ns, 1_000_000_000)
+            self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
 
     def expected_group(self) -> tuple[int, int]:
         """(first env, count) of the group whose step ``next_step`` is."""
@@ -207,6 +212,10 @@ class SimNode(SimLifecycle):
         return self.lease.open(request.session_id, request.learner_id, time.monotonic_ns())
 
     def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
+        with self.serving:  # on the executor's thread; commands are on main's
+            return self._on_reset(request, response)
+
+    def _on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
         # simulation_interfaces-like "reset all": state resets, time and step index go on.
         response.session_id = request.session_id
         response.next_step_index = self.next_step
@@ -255,7 +264,47 @@ class SimNode(SimLifecycle):
                   f"{self.clipped_total}", flush=True)
         if self.env is not None:
             self.env.close()
+        self.command_taker.close()
         super().destroy_node()
+
+
+def serve_commands(node: SimNode) -> None:
+    """Takes the commands on this thread, from the command subscription's own wait set, while
+    an executor thread serves the rest (resets, lifecycle, parameters, the idle timer);
+    node.serving keeps them apart. Returns once the node is finished; raises what the
+    executor raised (SystemExit of the idle check, a shutdown)."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    failure: list[BaseException] = []
+
+    def spin() -> None:
+        try:
+            executor.spin_until_future_complete(node.finished)
+        except BaseException as err:  # noqa: BLE001 - handed to the main thread
+            failure.append(err)
+
+    spinner = threading.Thread(target=spin, name="sim_node executor", daemon=True)
+    spinner.start()
+    try:
+        while spinner.is_alive():
+            sub = node.command_sub
+            if sub is None:  # unconfigured: nothing to take
+                time.sleep(0.05)
+                continue
+            try:
+                node.command_taker.wait([sub], 0.1)  # a stop is seen within 0.1 s
+            except InvalidHandle:  # cleaned up meanwhile
+                continue
+            with node.serving:
+                if node.command_sub is not sub:
+                    continue
+                for data in SubscriptionTaker.take_all(sub):
+                    node.on_command_bytes(data)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        spinner.join(timeout=2.0)
+    if failure:
+        raise failure[0]
 
 
 def main(args: list[str] | None = None) -> int:
@@ -269,7 +318,7 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         node = SimNode()
-        rclpy.spin_until_future_complete(node, node.finished)  # or Ctrl-C, idle_timeout
+        serve_commands(node)  # until shutdown, Ctrl-C or idle_timeout
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:

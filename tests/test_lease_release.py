@@ -7,6 +7,7 @@ Every sim runs with lease_timeout 30 s, so nothing here can pass by a lease timi
 
 from __future__ import annotations
 
+import array
 import secrets
 import time
 from pathlib import Path
@@ -80,6 +81,7 @@ def release_request(session: int, signer=None, seed: int = 0, release: bool = Tr
     from espo_ros.protocol import RESET_REQUEST_SIGNED
 
     fields = {"session_id": session, "learner_id": "/rogue", "seed": seed,
+              "group_sizes": array.array("I"),
               "release": release if signed_release is None else signed_release}
     request = Reset.Request(seed=seed, session_id=session, learner_id="/rogue",
                             release=release)

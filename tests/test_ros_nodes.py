@@ -79,10 +79,12 @@ def test_nodes_train_with_one_stats_message_per_update(procs, ros_node, tmp_path
     assert [m.epoch for m in received] == [0, 1, 2, 3, 4]
     for msg in received:
         assert msg.mode == "soft"
-        conflict = msg.conflict_cosine < 0
+        values = dict(zip(msg.keys, msg.values))
+        # The conflict seen at the decision sets the count (the cosine after a top-up, on all
+        # samples, may have another sign).
+        conflict = values["ESPO/ConflictAtDecision"] == 1.0
         assert msg.samples_used == (1200 if conflict else 480), (msg.samples_used, conflict)
         assert msg.topped_up == conflict
-        values = dict(zip(msg.keys, msg.values))
         assert values["ESPO/SamplesUsed"] == msg.samples_used
     assert len(read_progress(tmp_path / "progress.csv")) == 5
 

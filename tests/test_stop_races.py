@@ -30,6 +30,10 @@ def spin_into_the_race(node, *args, **kwargs):
     _rclpy.WaitSet(0, 0, 0, 0, 0, 0, node.context.handle)  # what the executor does next
 
 rclpy.spin = rclpy.spin_until_future_complete = spin_into_the_race
+# sim_node spins an executor on a thread of its own (commands are taken on main's)
+from rclpy.executors import Executor
+Executor.spin_until_future_complete = (
+    lambda self, *args, **kwargs: spin_into_the_race(self.get_nodes()[0]))
 module = __import__(sys.argv[1], fromlist=["main"])
 sys.exit(module.main([sys.argv[1], *sys.argv[2:]]))
 """

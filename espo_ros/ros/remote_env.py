@@ -42,7 +42,7 @@ from espo_ros.protocol import (
     Signer,
     new_session_id,
 )
-from espo_ros.ros.convert import command_msg, diagnostic_msg, msg_to_step
+from espo_ros.ros.convert import command_bytes, diagnostic_msg, msg_to_step
 from espo_ros.ros.qos import DIAGNOSTICS_QOS
 from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's API too
     Deadline,
@@ -278,8 +278,8 @@ class RemoteVectorEnv:
         for link, part in self._members[group]:
             offset = link.spec["env_index_offset"] + part.first - sl.start
             index = link.next_step
-            pending = Pending(command_msg(actions[offset:offset + part.count], index, stamp,
-                                          self.session_id, self.signer, part.first),
+            pending = Pending(command_bytes(actions[offset:offset + part.count], index, stamp,
+                                            self.session_id, self.signer, part.first),
                               part.first, part.count)
             link.pending[index] = pending
             link.next_step += 1

@@ -15,7 +15,6 @@ from typing import Protocol
 from espo_msgs.msg import CommandBatch, EnvSpec, StepBatch
 from espo_msgs.srv import Reset
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
     LEARNER_COMMAND,
@@ -29,6 +28,7 @@ from espo_ros.envs.groups import LocalGroup
 from espo_ros.protocol import Signer
 from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_answer, spec_to_dict
+from espo_ros.ros.fast_cdr import deserialize
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
 from espo_ros.ros.taker import SubscriptionTaker
 
@@ -69,11 +69,11 @@ class Deadline:
 
 
 class Pending:
-    """A command in flight: re-sent until its valid answer is in."""
+    """A command in flight (CDR bytes, published raw): re-sent until its valid answer is in."""
 
     __slots__ = ("command", "first", "count", "sent_at", "sent_count", "answer")
 
-    def __init__(self, command: CommandBatch, first: int, count: int):
+    def __init__(self, command: bytes, first: int, count: int):
         self.command, self.first, self.count = command, first, count
         self.sent_at, self.sent_count = 0.0, 0
         self.answer: StepBatch | None = None
@@ -154,7 +154,7 @@ class SimLink:
                                                            f"for (next sent: {self.next_step})"))
                 continue
             try:
-                msg = deserialize_message(data, StepBatch)
+                msg = deserialize(data, StepBatch)
             except Exception:  # noqa: BLE001 - any decoding failure is a malformed message
                 env.reject(self, index, ("malformed", "not a StepBatch's bytes"))
                 continue
@@ -171,7 +171,7 @@ class SimLink:
     def _check_same(self, env: Learner, data: bytes, index: int) -> None:
         """A late second answer to a step already used: a repeat, or proof of two sims."""
         try:
-            msg = deserialize_message(data, StepBatch)
+            msg = deserialize(data, StepBatch)
         except Exception:  # noqa: BLE001 - malformed: not an answer at all
             return
         used = self.used[index]
