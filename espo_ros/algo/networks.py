@@ -154,6 +154,16 @@ def _mse_plan(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor, bool
     return plan
 
 
+_RECIPROCALS: dict[int, torch.Tensor] = {}
+
+
+def _reciprocal(n: int) -> torch.Tensor:
+    """1 / n as float32 (the division autograd's mean backward does), kept per n."""
+    if n not in _RECIPROCALS:
+        _RECIPROCALS[n] = torch.ones((), dtype=torch.float32) / n
+    return _RECIPROCALS[n]
+
+
 def mse_grads(net: nn.Sequential, x: torch.Tensor, target: torch.Tensor
               ) -> tuple[torch.Tensor, list[torch.Tensor]] | None:
     """``mean((net(x).squeeze(-1) - target) ** 2)`` and its gradients by the net's
@@ -180,11 +190,11 @@ def mse_grads(net: nn.Sequential, x: torch.Tensor, target: torch.Tensor
         diff = h.squeeze(-1) - target
         loss = (diff ** 2).mean()
         # mean's grad / n (each element 1/n, here broadcast), then pow's grad * (2 * diff).
-        g = ((torch.ones_like(loss) / diff.numel()) * (2.0 * diff)).unsqueeze(-1)
+        g = (_reciprocal(diff.numel()) * (2.0 * diff)).unsqueeze(-1)
         grads: list[torch.Tensor] = []
         for k in range(len(plan) - 1, -1, -1):
             weight, bias, _ = plan[k]
-            grads.append(g.sum(0, keepdim=True).view(bias.shape))
+            grads.append(g.sum(0))  # sum_to's sum over the batch: the same kernel
             grads.append(g.t().mm(inputs[k]))
             if k:
                 g = g.mm(weight)
@@ -213,6 +223,7 @@ class FlatAdam:
         self.sizes = [p.numel() for p in self.params]
         self.flat_p = self.flat_s = self.flat_m = self.flat_v = torch.empty(0)
         self.ptrs: list[int] = []
+        self.t = 0.0  # the step count every state entry holds
         self.state: object = None  # the opt.state the moments were made views in
         self.moments: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
@@ -254,7 +265,7 @@ class FlatAdam:
         for i, (s, m, v) in enumerate(zip(states, self._views(self.flat_m),
                                           self._views(self.flat_v))):
             s["step"], s["exp_avg"], s["exp_avg_sq"] = self.flat_s[i], m, v
-        self.state = state
+        self.state, self.t = state, float(self.flat_s[0])
         self.moments = [(s["step"], s["exp_avg"], s["exp_avg_sq"]) for s in states]
         return True
 
@@ -266,6 +277,7 @@ class FlatAdam:
         """Adam on d loss / d params (``grads`` where given; + l2 * 2 p where l2), the
         gradient norm clipped."""
         if not (self.usable() and self._adopt()):
+            self.state = None  # the per-tensor step moves the counts: resynced when back
             zero_grad(self.params)
             if grads is None:
                 loss.backward()
@@ -286,14 +298,16 @@ class FlatAdam:
             # clip_grad_norm's: per-tensor norms (the views), their norm, the coefficient.
             norms = torch._foreach_norm(torch.split(flat_g, self.sizes), 2.0)
             total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
-            clamped = torch.clamp(float(max_norm) / (total_norm + 1e-6), max=1.0)
-            if float(clamped) != 1.0:
-                flat_g.mul_(clamped)
+            # clamp(coef, max=1) is 1 (the product skipped) unless coef < 1 or NaN: coef.
+            coef = float(max_norm) / (total_norm + 1e-6)
+            if not float(coef) >= 1.0:
+                flat_g.mul_(coef)
             # adam_step's, one kernel each (the step counts too: one view each in flat_s).
             beta1, beta2 = self.group["betas"]
             lr, eps = self.group["lr"], self.group["eps"]
             self.flat_s.add_(1)
-            t = self.flat_s[0].item()
+            self.t += 1.0  # the counts, exact integers in float32 as in float64
+            t = self.t
             self.flat_m.lerp_(flat_g, 1 - beta1)
             self.flat_v.mul_(beta2)
             self.flat_v.addcmul_(flat_g, flat_g, value=1 - beta2)
