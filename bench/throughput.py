@@ -104,7 +104,7 @@ def make_cfg(num_envs: int, **extra):
     from espo_ros.config import build_config
 
     return build_config(TASK, None, {"num_envs": num_envs, "torch_threads": 1, "seed": SEED,
-                                     **extra})
+                                     "groups": 1, **extra})
 
 
 class TimedEnv:
@@ -115,6 +115,8 @@ class TimedEnv:
         self.times: list[float] = []
 
     def __getattr__(self, name):
+        if name in ("send", "receive", "set_groups"):  # stepped as one group, each step timed
+            raise AttributeError(name)
         return getattr(self._env, name)
 
     def step(self, actions):

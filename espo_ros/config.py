@@ -95,7 +95,7 @@ class TrainConfig:
     """Parallel environments N (over all sim nodes in ROS mode)."""
     groups: int = 0
     """Env groups G of pipelined lockstep: while the sims step one group the learner acts
-    for another (0: auto, 2 from 8 envs on, else 1; 1: plain lockstep). Same G, same
+    for another (0: auto, 2 from 16 envs on, else 1; 1: plain lockstep). Same G, same
     metrics, in-process or over ROS with any number of sims."""
     gamma: float = 0.99
     """Discount of the reward and the cost return."""

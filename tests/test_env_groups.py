@@ -49,6 +49,7 @@ def test_each_sim_serves_the_parts_of_the_groups_on_its_envs() -> None:
 
 def test_auto_and_invalid_groups() -> None:
     assert resolve_groups(0, 4) == auto_groups(4) == 1
+    assert resolve_groups(0, 8) == auto_groups(8) == 1
     assert resolve_groups(0, 16) == auto_groups(16) == 2
     with pytest.raises(ValueError, match="more than num_envs"):
         resolve_groups(5, 4)

@@ -24,9 +24,9 @@ AUTO_GROUPS = 0
 
 
 def auto_groups(num_envs: int) -> int:
-    """The default number of groups for ``num_envs`` envs (see bench/results/throughput.md:
+    """The default number of groups for ``num_envs`` envs (bench/results/pipelining.md:
     pipelining pays once a group's physics outlasts the round trip it hides)."""
-    return 1 if num_envs < 8 else 2
+    return 1 if num_envs < 16 else 2
 
 
 def resolve_groups(groups: int, num_envs: int) -> int:
