@@ -239,6 +239,17 @@ def markdown(res: dict) -> str:
             lines.append(f"| {algo} | {cur['samples']} | {cur['mode']} | {cur['cpu_ms']:.0f} | "
                          f"{cur['cpu_ms_per_1k']:.1f} | {cur['wall_ms']:.0f} | "
                          f"{cur['wall_ms_per_1k']:.1f} |")
+    if base:
+        met = ", ".join(f"{a} {r['ratio_cpu']:.2f} "
+                        f"({'met' if r['ratio_cpu'] <= 0.5 else 'not met'})"
+                        for a, r in res["algos"].items())
+        lines += ["", "Goal (issue 12 item 5): current/baseline CPU <= 0.5 per algorithm: "
+                  f"{met}."]
+    before, after = res["loadavg_before"], res["loadavg_after"]
+    lines += ["", f"The 1-minute load average was {before[0]:.1f} before and {after[0]:.1f} "
+              f"after the run on {res['machine']['nproc']} cores: other jobs shared the CPUs, "
+              "so wall times are inflated and swing from rep to rep; the CPU-time ratios, "
+              "taken from variants alternated in the same run, are the figures to compare."]
     for algo, prof in res.get("profiles", {}).items():
         for key in ("tottime", "cumulative"):
             lines += ["", f"## cProfile of {algo}'s train_epoch (current tree, by {key})", "",
