@@ -1,11 +1,9 @@
-"""Pipelined lockstep (env groups): the layout, the schedule, determinism in-process and over
-ROS with one and two sim nodes, resume, and the sim's checks of a session's groups."""
+"""Pipelined lockstep (env groups): the layout, the schedule, determinism and resume
+in-process. Over ROS with one and two sim nodes: tests/test_ros_nodes.py
+(test_ros_mode_equals_inprocess_with_one_and_two_sims, G = 1, 2, 4)."""
 
 from __future__ import annotations
 
-import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -147,36 +145,3 @@ def test_resume_with_groups_continues_exactly(tmp_path: Path) -> None:
     other = Trainer(build_config(overrides={**SMALL, "groups": 1}), SafeVectorEnv(cfg.task, 4))
     with pytest.raises(ConfigError, match="groups 2 in the checkpoint, 1 now"):
         resume_trainer(other, path)
-
-
-def read_progress(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in row.items() if not k.startswith("Time/")}
-                for row in csv.DictReader(f)]
-
-
-@pytest.mark.parametrize("groups", [2, 4])
-def test_ros_with_one_and_two_sims_equals_inprocess_with_the_same_groups(
-        tmp_path: Path, groups: int) -> None:
-    """G = 2 over two sims gives each sim one whole group; G = 4 gives each two. (G = 1 is
-    tests/test_ros_nodes.py::test_ros_mode_equals_inprocess_with_one_and_two_sims.)"""
-    def cmd(name: str, *extra: str) -> list[str]:
-        return [sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs", "2",
-                "--steps-per-epoch", "800", "--num-envs", "4", "--set", "critic_iters=2",
-                "--groups", str(groups), "--out", str(tmp_path / name), *extra]
-
-    runs = {name: subprocess.Popen(cmd(name, *extra), stdout=subprocess.PIPE,
-                                   stderr=subprocess.PIPE, text=True)
-            for name, extra in (("ros1", ("--sim-nodes", "1")), ("ros2", ("--sim-nodes", "2")),
-                                ("local", ("--inprocess",)))}
-    try:
-        outputs = {name: run.communicate(timeout=300) for name, run in runs.items()}
-    finally:
-        for run in runs.values():
-            run.kill()
-    for name, run in runs.items():
-        assert run.returncode == 0, (name, *outputs[name])
-        assert f"env groups: {groups}" in outputs[name][0], outputs[name][0]
-    local = read_progress(tmp_path / "local" / "progress.csv")
-    for name in ("ros1", "ros2"):
-        assert read_progress(tmp_path / name / "progress.csv") == local, name

@@ -95,10 +95,14 @@ def espo_train_cmd(out: Path, *extra: str) -> list[str]:
             "--out", str(out), *extra]
 
 
-def test_ros_mode_equals_inprocess_with_one_and_two_sims(tmp_path: Path) -> None:
+# G = 2 over two sims gives each sim one whole env group; G = 4 gives each two
+# (tests/test_env_groups.py: the groups in-process).
+@pytest.mark.parametrize("groups", [1, 2, 4])
+def test_ros_mode_equals_inprocess_with_one_and_two_sims(tmp_path: Path, groups: int) -> None:
     # The three runs at once (`espo train` picks a free domain for each ROS run): the
     # metrics cannot depend on timing, and the suite waits for one run, not three.
-    runs = {name: subprocess.Popen(espo_train_cmd(tmp_path / name, *extra),
+    runs = {name: subprocess.Popen(espo_train_cmd(tmp_path / name, "--groups", str(groups),
+                                                  *extra),
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for name, extra in (("ros1", ("--sim-nodes", "1")), ("ros2", ("--sim-nodes", "2")),
                                 ("local", ("--inprocess",)))}
@@ -109,6 +113,7 @@ def test_ros_mode_equals_inprocess_with_one_and_two_sims(tmp_path: Path) -> None
             run.kill()
     for name, run in runs.items():
         assert run.returncode == 0, (name, *outputs[name])
+        assert f"env groups: {groups}, " in outputs[name][0], outputs[name][0]
     local = read_progress(tmp_path / "local" / "progress.csv")
     for name in ("ros1", "ros2"):
         assert "epoch    3/3" in outputs[name][0]
