@@ -145,3 +145,22 @@ def test_resume_with_groups_continues_exactly(tmp_path: Path) -> None:
     other = Trainer(build_config(overrides={**SMALL, "groups": 1}), SafeVectorEnv(cfg.task, 4))
     with pytest.raises(ConfigError, match="groups 2 in the checkpoint, 1 now"):
         resume_trainer(other, path)
+
+
+def test_an_env_overriding_step_alone_refuses_groups_instead_of_being_skipped() -> None:
+    class Doubled(SafeVectorEnv):
+        def step(self, actions):
+            step = super().step(actions)
+            step.costs[:] *= 2
+            return step
+
+    cfg = build_config(overrides={**SMALL, "groups": 2})
+    with pytest.raises(ValueError, match="overrides step but not step_range"):
+        Trainer(cfg, Doubled(cfg.task, 4))
+    Trainer(build_config(overrides={**SMALL, "groups": 1}), Doubled(cfg.task, 4))  # fine
+
+    class DoubledRange(Doubled):
+        def step_range(self, first, count, actions):
+            return super().step_range(first, count, actions)
+
+    Trainer(cfg, DoubledRange(cfg.task, 4))  # step_range redefined below step: it is used

@@ -105,6 +105,14 @@ class GroupedEnv(Protocol):
     def receive(self, group: int) -> VectorStep: ...
 
 
+def _overrides_only_step(cls: type) -> bool:
+    """Whether a class below the one that defines step_range redefines step."""
+    mro = cls.__mro__
+    where = {name: next(i for i, c in enumerate(mro) if name in c.__dict__)
+             for name in ("step", "step_range")}
+    return where["step"] < where["step_range"]
+
+
 class StepInGroups:
     """Groups over an env that steps synchronously: ``send`` steps the group's envs
     (``env.step_range``; with one group any env's ``step``), ``receive`` hands it over."""
@@ -113,6 +121,11 @@ class StepInGroups:
         if len(slices) > 1 and not hasattr(env, "step_range"):
             raise ValueError(f"{type(env).__name__} cannot step a group of its envs "
                              "(no step_range): use groups=1")
+        if len(slices) > 1 and _overrides_only_step(type(env)):
+            # Groups step through step_range: an override of step alone would be skipped.
+            raise ValueError(f"{type(env).__name__} overrides step but not step_range, "
+                             f"which {len(slices)} env groups step: override step_range "
+                             "too, or use groups=1")
         self.env = env
         self.slices = slices
         self._steps: dict[int, VectorStep] = {}
