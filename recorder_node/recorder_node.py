@@ -59,6 +59,7 @@ from espo_ros.record.writer import RunRecorder
 from espo_ros.ros.batch_spin import BatchExecutor
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
 from espo_ros.ros.qos import message_class, offered_profile, rclpy_qos
+from espo_ros.ros.spinning import join_signal_handling
 from espo_ros.ros.taker import NeverExecuted
 
 
@@ -303,6 +304,7 @@ def main(args: list[str] | None = None) -> int:
         if node is None or rclpy.ok():
             raise
     finally:
+        join_signal_handling()  # and a second Ctrl-C, or launch's SIGTERM, is ignored
         hold_stop_signals()
         if executor is not None:
             executor.shutdown(timeout_sec=0)

@@ -50,6 +50,7 @@ from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_bytes
 from espo_ros.ros.fast_cdr import deserialize
 from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
+from espo_ros.ros.spinning import join_signal_handling
 from espo_ros.ros.taker import SubscriptionTaker
 from sim_node.lifecycle import SimLifecycle
 
@@ -335,6 +336,7 @@ def main(args: list[str] | None = None) -> int:
         if node is None or rclpy.ok():
             raise
     finally:
+        join_signal_handling()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

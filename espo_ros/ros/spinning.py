@@ -10,9 +10,11 @@ executor, the node and the context shut down, on the caller's thread.
 
 from __future__ import annotations
 
+import signal
 import threading
 
 import rclpy
+import rclpy.signals
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
@@ -60,3 +62,17 @@ def tear_down(executor: SingleThreadedExecutor | None, spinner: BackgroundSpinne
         node.destroy_node()
     if stopped:
         rclpy.try_shutdown(context=context)
+
+
+def join_signal_handling() -> None:
+    """Ends rclpy's signal handling and joins its thread, before a node main destroys anything.
+
+    A stop signal makes that thread shut the contexts down; ``rclpy.ok()`` turns False at the
+    start of it, while rmw's shutdown still runs there. A main that finishes its file and exits
+    at once then finalises the context under that thread (a recorder crashed in librcl so,
+    SIGSEGV). rclpy.try_shutdown leaves the handlers installed, so they are uninstalled here,
+    which joins the thread; a later SIGINT or SIGTERM is ignored (the node is on its way out).
+    """
+    rclpy.signals.uninstall_signal_handlers()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
