@@ -106,7 +106,10 @@ def run_sim(out: str, prof_out: str | None, argv: list[str]) -> int:
     orig_bytes = sn.SimNode.on_command_bytes
     deser_name = "deserialize" if hasattr(sn, "deserialize") else "deserialize_message"
     orig_deser = getattr(sn, deser_name)
-    orig_step = SafeVectorEnv.step
+    # The sim steps a group of its envs (step_range) since pipelined lockstep; older code
+    # steps them all (step).
+    step_name = "step_range" if hasattr(SafeVectorEnv, "step_range") else "step"
+    orig_step = getattr(SafeVectorEnv, step_name)
     orig_to_msg = getattr(sn, "step_to_msg", None)
     orig_publish = rclpy.publisher.Publisher.publish
 
@@ -125,9 +128,9 @@ def run_sim(out: str, prof_out: str | None, argv: list[str]) -> int:
         cur[1] = NS()
         return msg
 
-    def step(self, actions):
+    def step(self, *args):
         cur[2] = NS()
-        res = orig_step(self, actions)
+        res = orig_step(self, *args)
         cur[3] = NS()
         return res
 
@@ -145,7 +148,7 @@ def run_sim(out: str, prof_out: str | None, argv: list[str]) -> int:
     _process_settings(1)
     sn.SimNode.on_command_bytes = on_command_bytes
     setattr(sn, deser_name, deser)
-    SafeVectorEnv.step = step
+    setattr(SafeVectorEnv, step_name, step)
     if orig_to_msg is not None:
         sn.step_to_msg = to_msg
     if hasattr(sn, "step_bytes"):  # a raw publish of CDR bytes
