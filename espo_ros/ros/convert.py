@@ -57,13 +57,18 @@ def to_msg(cls: type[M], fields: Mapping[str, Any]) -> M:
     return cls(**fields)
 
 
+def _signed(tag: str, names: tuple[str, ...], fields: dict, signer: Signer | None) -> dict:
+    """``fields`` with their MAC under the run key (unchanged without a key)."""
+    if signer is not None and signer.enabled:
+        signer.sign(tag, fields, names)
+    return fields
+
+
 def step_to_msg(step: VectorStep, step_index: int, sim_id: str, stamp_ns: int | None = None,
                 session_id: int = NO_SESSION, signer: Signer | None = None,
                 first_env: int = 0) -> StepBatch:
-    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id, first_env)
-    if signer is not None and signer.enabled:
-        signer.sign(STEP_BATCH_TYPE, fields, STEP_SIGNED)
-    return to_msg(StepBatch, fields)
+    return to_msg(StepBatch, _signed(STEP_BATCH_TYPE, STEP_SIGNED, step_fields(
+        step, step_index, sim_id, stamp_ns, session_id, first_env), signer))
 
 
 def msg_to_step(msg: StepBatch) -> VectorStep:
@@ -87,29 +92,23 @@ def step_bytes(step: VectorStep, step_index: int, sim_id: str, stamp_ns: int,
                first_env: int = 0) -> bytes:
     """The StepBatch of :func:`step_to_msg` as CDR bytes, for a raw publish (no message
     built in Python, none converted in C: bench/results/round_trip.md)."""
-    fields = step_fields(step, step_index, sim_id, stamp_ns, session_id, first_env)
-    if signer is not None and signer.enabled:
-        signer.sign(STEP_BATCH_TYPE, fields, STEP_SIGNED)
-    return serialize(StepBatch, fields)
+    return serialize(StepBatch, _signed(STEP_BATCH_TYPE, STEP_SIGNED, step_fields(
+        step, step_index, sim_id, stamp_ns, session_id, first_env), signer))
 
 
 def command_bytes(actions: np.ndarray, step_index: int, stamp_ns: int,
                   session_id: int = NO_SESSION, signer: Signer | None = None,
                   first_env: int = 0) -> bytes:
     """The CommandBatch of :func:`command_msg` as CDR bytes, for a raw publish."""
-    fields = command_fields(actions, step_index, stamp_ns, session_id, first_env)
-    if signer is not None and signer.enabled:
-        signer.sign(COMMAND_BATCH_TYPE, fields, COMMAND_SIGNED)
-    return serialize(CommandBatch, fields)
+    return serialize(CommandBatch, _signed(COMMAND_BATCH_TYPE, COMMAND_SIGNED, command_fields(
+        actions, step_index, stamp_ns, session_id, first_env), signer))
 
 
 def command_msg(actions: np.ndarray, step_index: int, stamp_ns: int | None = None,
                 session_id: int = NO_SESSION, signer: Signer | None = None,
                 first_env: int = 0) -> CommandBatch:
-    fields = command_fields(actions, step_index, stamp_ns, session_id, first_env)
-    if signer is not None and signer.enabled:
-        signer.sign(COMMAND_BATCH_TYPE, fields, COMMAND_SIGNED)
-    return to_msg(CommandBatch, fields)
+    return to_msg(CommandBatch, _signed(COMMAND_BATCH_TYPE, COMMAND_SIGNED, command_fields(
+        actions, step_index, stamp_ns, session_id, first_env), signer))
 
 
 def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = None) -> EnvSpec:
