@@ -164,3 +164,21 @@ def test_an_env_overriding_step_alone_refuses_groups_instead_of_being_skipped() 
             return super().step_range(first, count, actions)
 
     Trainer(cfg, DoubledRange(cfg.task, 4))  # step_range redefined below step: it is used
+
+
+def test_each_group_draws_from_its_own_documented_stream() -> None:
+    """Group 0 from the sample generator, group g > 0 from seed + g * 1000003 (docs/ros.md):
+    the first actions of each group are exactly those draws."""
+    import torch
+
+    cfg = build_config(overrides={**SMALL, "groups": 2})
+    trainer = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    trainer.collect(1)
+    ref = Trainer(cfg, SafeVectorEnv(cfg.task, 4))
+    ref.reset_envs()
+    for g, sl in enumerate(group_slices(4, 2)):
+        gen = ref.sample_gen if g == 0 else torch.Generator().manual_seed(cfg.seed + 1_000_003 * g)
+        with torch.no_grad():
+            act, _ = ref.policy.sample(torch.as_tensor(ref._obs_norm[sl], dtype=torch.float32),
+                                       gen)
+        assert np.array_equal(trainer.buffer.act[0][sl], act.numpy()), g
