@@ -12,7 +12,13 @@ import pytest
 from espo_ros.algo.state import resume_trainer, save_trainer
 from espo_ros.algo.trainer import Trainer
 from espo_ros.config import ConfigError, build_config, validate
-from espo_ros.envs.groups import auto_groups, group_slices, local_groups, resolve_groups
+from espo_ros.envs.groups import (
+    auto_groups,
+    group_slices,
+    local_groups,
+    merge_steps,
+    resolve_groups,
+)
 from espo_ros.envs.vector_env import SafeVectorEnv
 
 SMALL = {"steps_per_epoch": 800, "num_envs": 4, "epochs": 2, "critic_iters": 2}
@@ -182,3 +188,27 @@ def test_each_group_draws_from_its_own_documented_stream() -> None:
             act, _ = ref.policy.sample(torch.as_tensor(ref._obs_norm[sl], dtype=torch.float32),
                                        gen)
         assert np.array_equal(trainer.buffer.act[0][sl], act.numpy()), g
+
+
+def test_steps_of_parts_join_to_the_whole_vector_step_reward_vectors_included() -> None:
+    """What a learner over two sims gets (each sim one part) equals one sim's whole step:
+    rewards, costs, the multi-objective reward vectors and the final observations' indices."""
+    whole, left, right = (SafeVectorEnv("SafetyHopperVelocityMO-v1", n, env_index_offset=o)
+                          for n, o in ((4, 0), (1, 0), (3, 1)))
+    for env in (whole, left, right):
+        env.reset(7)
+    actions = np.random.default_rng(0).uniform(-1, 1, (60, 4, whole.act_dim))
+    finals = 0
+    for a in actions:
+        want = whole.step(a)
+        got = merge_steps([left.step(a[:1]), right.step(a[1:])], [0, 1])
+        for field in ("observations", "rewards", "costs", "terminated", "truncated",
+                      "reward_vectors"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field), field)
+        assert got.final_observations.keys() == want.final_observations.keys()
+        finals += len(want.final_observations)
+    assert finals > 0  # the hopper falls within 60 steps of random actions
+    plain = SafeVectorEnv("SafetyHopperVelocity-v1", 1)
+    plain.reset(7)
+    with pytest.raises(ValueError, match="some parts of the vector step have reward vectors"):
+        merge_steps([left.step(actions[0, :1]), plain.step(actions[0, :1])], [0, 1])

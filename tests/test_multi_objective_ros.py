@@ -29,8 +29,9 @@ def espo_train_cmd(out: Path, *extra: str, record: bool = False) -> list[str]:
             "--set", "zeta_plus=0.5", "--out", str(out), *extra]
 
 
-# G = 2 over two sims gives each sim one whole env group; over one sim, two groups of it.
-@pytest.mark.parametrize("groups", [1, pytest.param(2, marks=pytest.mark.slow)])  # ~40 s each
+# G = 1 here; G = 2 and 4 over one and two sims: tests/test_ros_nodes.py (the same path
+# carries the reward vectors: groups.merge_steps joins them, tests/test_multi_objective.py).
+@pytest.mark.parametrize("groups", [1])
 def test_ecrmopo_over_ros_equals_inprocess_with_one_and_two_sims(tmp_path: Path,
                                                                   groups: int) -> None:
     # The three runs at once (each ROS run in a free domain of its own): the metrics

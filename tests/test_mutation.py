@@ -3,8 +3,8 @@
 The CI subset of issue 10's mutation testing: `make mutation` runs them all. Here: every
 named snippet is still in the code exactly once (a refactor that moves one fails this
 test instead of silently making its mutation a no-op), a missing snippet is refused, the
-copy the tests import is the mutated one, and the three cheapest mutations are killed
-with the unmutated copy passing the same tests.
+copy the tests import is the mutated one, and the cheapest mutation is killed with the
+unmutated copy passing the same test.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def test_a_snippet_not_found_exactly_once_is_refused(tmp_path: Path) -> None:
     assert done.returncode == 2 and "unknown mutation nope" in done.stderr
 
 
-@pytest.mark.slow  # four pytest runs in fresh interpreters (torch's import each): ~50 s
+@pytest.mark.slow  # two pytest runs in fresh interpreters (torch's import each)
 def test_the_cheapest_mutations_are_killed_and_the_unmutated_copy_passes(
         tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, str(SCRIPT), "--cheap", "--out-dir", str(tmp_path)],

@@ -85,8 +85,10 @@ def whole(tmp_path_factory) -> Path:
     return folder
 
 
+# Ctrl-C; SIGTERM's exit code and clean stop: tests/test_launcher_faults.py (the same
+# handler stops the epoch loop for both).
 @pytest.mark.slow  # `espo train` stopped by a signal, then resumed
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT])
 def test_stopped_and_resumed_run_equals_a_run_that_never_stopped(tmp_path: Path, whole: Path,
                                                                  sig: int) -> None:
     n = N_STOP

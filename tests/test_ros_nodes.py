@@ -111,8 +111,9 @@ def run_side_by_side(commands: dict[str, list[str]]) -> dict[str, tuple[str, str
 
 
 # G = 2 over two sims gives each sim one whole env group; G = 4 gives each two
-# (tests/test_env_groups.py: the groups in-process).
-@pytest.mark.parametrize("groups", [1, 2, 4])
+# (tests/test_env_groups.py: the groups in-process). G = 1 over one and two sims:
+# tests/test_multi_objective_ros.py, which also compares the records.
+@pytest.mark.parametrize("groups", [2, 4])
 def test_ros_mode_equals_inprocess_with_one_and_two_sims(tmp_path: Path, groups: int) -> None:
     # The three runs at once (`espo train` picks a free domain for each ROS run): the
     # metrics cannot depend on timing, and the suite waits for one run, not three.

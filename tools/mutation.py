@@ -138,8 +138,9 @@ MUTATIONS: tuple[Mutation, ...] = (
              "PPO runs all its passes whatever the KL"),
 )
 
-CHEAP = ("truncation-bootstrap-removed", "soft-upper-edge-exclusive", "lagrange-update-sign")
-"""The CI subset (tests/test_mutation.py): the mutations whose tests are fastest."""
+CHEAP = ("soft-upper-edge-exclusive",)
+"""The CI subset (tests/test_mutation.py): one mutation whose test is fast. It shows the
+harness kills a mutation in the copy; `make mutation` runs them all."""
 
 # Loaded into every pytest run (-p): refuses a run that did not import espo_ros from the
 # copy, and reports each failed test with its phase.
