@@ -62,7 +62,10 @@ SEEDS = (0, 1, 2)
 # and 8 envs 175-275, so an episode ended only every 4-6 updates). Episodes carry over between
 # updates, so any 1400 consecutive steps of one env contain at least one episode end.
 # SafetyHopperVelocity-v1 episodes terminate early (falls) and finish every update with 8.
-NUM_ENVS = {"SafetyReacher-v4": 1, "SafetyHopperVelocity-v1": 8}
+# The navigation tasks' episodes always last 1000 steps; their presets' 4 envs give every env
+# X(1+zeta-)/4 >= 1000 steps per update for X >= 6667 (the preset's X = 20000: 3000 to 5500).
+NUM_ENVS = {"SafetyReacher-v4": 1, "SafetyHopperVelocity-v1": 8, "SafetyPointGoal1-v0": 4,
+            "SafetyCarGoal1-v0": 4}
 DEFAULT_NUM_ENVS = 8  # tasks not in the table; also the env count whose run names carry no suffix
 NUM_ENVS_WHY = {
     "SafetyReacher-v4": "episodes always last 1000 steps and an ESPO update can be as small as "
@@ -72,8 +75,14 @@ NUM_ENVS_WHY = {
                                "8 envs nearly every update finishes several episodes; an update "
                                "can finish none once a policy keeps the hopper up for longer "
                                "than an env's 150-275 steps per update",
+    "SafetyPointGoal1-v0": "episodes always last 1000 steps; the preset's 4 envs give every "
+                           "env X(1+zeta-)/4 >= 1000 steps per update when X >= 6667",
+    "SafetyCarGoal1-v0": "as SafetyPointGoal1-v0",
 }
 PAPER_EPOCHS = 500
+ALGO_ORDER = ("espo", "pcrpo", "crpo", "pcpo", "cup", "trpo_lag", "ppo_lag")
+ALGO_NAMES = {"espo": "ESPO", "pcrpo": "PCRPO", "crpo": "CRPO", "pcpo": "PCPO", "cup": "CUP",
+              "trpo_lag": "TRPO-Lagrangian", "ppo_lag": "PPO-Lagrangian"}
 TARGET_FRACTIONS = (0.5, 0.8)
 SMOOTH = 3  # trailing updates averaged for the samples-to-target test
 # The headline uses the trainer's own final values when at most this share of a task's updates
@@ -86,6 +95,19 @@ PAPER = {
     "SafetyHopperVelocity-v1": {"espo_samples": 7.3e6, "baseline_samples": 10.0e6,
                                 "saving_pct": 27.0},
 }
+# The rebuttal's Table 1 (as issue 13 quotes it): samples to reach an EpRet
+# target with EpCost within the limit 15. None = not reached within the rebuttal's budget
+# (given as "over 4M").
+PAPER_TARGETS = {
+    "SafetyPointGoal1-v0": {"target": 3.7, "samples": {"espo": 0.7e6, "cup": 1.1e6,
+                                                       "pcpo": 1.7e6, "ppo_lag": None}},
+    "SafetyCarGoal1-v0": {"target": 6.6, "samples": {"espo": 1.9e6, "cup": None,
+                                                     "pcpo": 2.3e6, "ppo_lag": 2.4e6}},
+}
+PAPER_TARGETS_BEYOND = "over 4M"
+# Baselines built on a trust-region (natural-gradient) step like ESPO's own, whose wall time
+# the paper compares with ESPO's.
+TRUST_REGION = ("pcrpo", "crpo", "trpo_lag", "pcpo")
 PAPER_TIME = "training time 21-38% less than the baselines (HumanoidStandup 76.5% of CRPO's " \
              "and 74% of PCRPO's; Walker2d 58 min vs CRPO 71 min)"
 PAPER_MIX = "HumanoidStandup: ESPO 298 reward / 199 both (soft) / 3 cost updates; " \
@@ -371,6 +393,11 @@ def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
     best = ms(per_algo[best_algo]["final_ep_ret"])[0]
     initial = ms([v for a in per_algo.values() for v in a["initial_ep_ret"]])[0]
     targets = _add_samples_to_target(per_algo, algos, limit, initial, best)
+    rebuttal = PAPER_TARGETS.get(next(iter(algos.values()))[0].task)
+    for algo, members in algos.items():
+        per_algo[algo]["samples_to_rebuttal_target"] = (
+            [samples_to_target(r, rebuttal["target"], limit) for r in members] if rebuttal
+            else [])
     n_updates = sum(len(r.rows) for m in algos.values() for r in m)
     n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
     envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
@@ -412,7 +439,8 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
     fig = Figure(figsize=(10, 10), layout="constrained")
     ax_ret, ax_cost, ax_samp = fig.subplots(3, 1)
     colors = {"espo": "tab:red", "pcrpo": "tab:blue", "crpo": "tab:green",
-              "trpo_lag": "tab:purple", "ppo_lag": "tab:orange"}
+              "trpo_lag": "tab:purple", "ppo_lag": "tab:orange", "pcpo": "tab:brown",
+              "cup": "tab:cyan"}
     for i, (algo, members) in enumerate(algos.items()):
         color = colors.get(algo, f"C{i}")
         lw = 2.2 if algo == "espo" else 1.4
@@ -455,6 +483,8 @@ def _plot_subtitle(task: str, runs: list[RunData], num_envs: Any) -> str:
     sub = (f"paper: ESPO {paper['espo_samples'] / 1e6:.1f}M vs "
            f"{paper['baseline_samples'] / 1e6:.0f}M samples (-{paper['saving_pct']:g}%) "
            f"over 500 epochs" if paper else "")
+    if task in PAPER_TARGETS:
+        sub = f"rebuttal, samples {_paper_cell(task, {})}"
     e = int(runs[0].meta.get("epochs", 0))
     x = int(runs[0].meta.get("steps_per_epoch", 0))
     sub += (f"; here {e} epochs x X={x}, {num_envs} env(s), seeds "
@@ -533,7 +563,11 @@ def _intro_section(runs: list[RunData], res: dict[str, Any], command: str,
                    machine: dict[str, Any]) -> list[str]:
     first = runs[0]
     versions = json.loads(first.meta.get("versions", "{}") or "{}")
-    md = ["# Sample efficiency: ESPO vs PCRPO, CRPO, TRPO-Lagrangian, PPO-Lagrangian\n",
+    algos = sorted({r.algo for r in runs}, key=lambda a: (a != "espo", ALGO_ORDER.index(a)
+                                                          if a in ALGO_ORDER else 99, a))
+    names = [ALGO_NAMES.get(a, a) for a in algos]
+    title = (f"{names[0]} vs {', '.join(names[1:])}" if len(names) > 1 else names[0])
+    md = [f"# Sample efficiency: {title}\n",
           "Generated by `bench/sample_efficiency.py` from the runs' MCAP records "
           "(`espo_ros.record.report.load_run`); nothing here is read from progress.csv.\n",
           f"- Report command: `{command}`"]
@@ -561,7 +595,24 @@ HEADLINE_HEADER = [
     "ESPO final EpRet / EpCost", "best baseline by final EpRet: EpRet / EpCost", "b", "envs",
     "updates that finished no episode, all runs (final values from)",
     "ESPO soft updates (top-ups)",
-    "ESPO wall-time saving vs TRPO-based baselines (paper: 21-38%)"]
+    "ESPO wall-time saving vs trust-region baselines (paper: 21-38%)"]
+
+
+def _paper_samples(samples: float | None) -> str:
+    return PAPER_TARGETS_BEYOND if samples is None else f"{samples / 1e6:.1f}M"
+
+
+def _paper_cell(task: str, paper: dict[str, Any]) -> str:
+    """The paper's samples figure for the headline: totals, or samples to the rebuttal's
+    target."""
+    if paper:
+        return (f"{paper['espo_samples'] / 1e6:.1f}M vs {paper['baseline_samples'] / 1e6:.0f}M "
+                f"(-{paper['saving_pct']:g}%)")
+    rebuttal = PAPER_TARGETS.get(task)
+    if rebuttal:
+        return (f"to EpRet {rebuttal['target']:g}: " + ", ".join(
+            f"{a} {_paper_samples(n)}" for a, n in rebuttal["samples"].items()))
+    return "n/a"
 
 
 def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
@@ -572,7 +623,7 @@ def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
     base = [a for a in A if a != "espo"]
     es = ms(A["espo"]["total_env_steps"])[0]
     bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0] if base else math.nan
-    trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
+    trpo_like = [a for a in TRUST_REGION if a in A]
     et = ms(A["espo"]["wall_time_s"])[0]
     bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0] if trpo_like \
         else math.nan
@@ -583,9 +634,7 @@ def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
     paper = PAPER.get(task, {})
     return [
         task, f"{es:,.0f} vs {bs:,.0f}", f"{fmt((bs - es) / bs * 100)}%",
-        f"{paper.get('espo_samples', math.nan) / 1e6:.1f}M vs "
-        f"{paper.get('baseline_samples', math.nan) / 1e6:.0f}M "
-        f"(-{paper.get('saving_pct', math.nan):g}%)",
+        _paper_cell(task, paper),
         f"{pm(A['espo'][kr], '.1f')} / {pm(A['espo'][kc], '.1f')}",
         (f"{best_base}: {pm(A[best_base][kr], '.1f')} / "
          f"{pm(A[best_base][kc], '.1f')}") if best_base else "n/a",
@@ -657,14 +706,20 @@ def _num_envs_notes(res: dict[str, Any]) -> list[str]:
     return md
 
 
+def _preset_budget(task: str) -> int:
+    """The preset's (the paper's) samples per baseline run: epochs x X."""
+    preset = build_config(task)
+    return preset.epochs * preset.steps_per_epoch
+
+
 def _scaling_section(res: dict[str, Any], epochs: int, steps: int) -> list[str]:
     rows = [_scaling_row(task, t, epochs, steps) for task, t in res.items()]
     md = ["## Scaling against the paper\n", table(SCALING_HEADER, rows)]
+    shares = ", ".join(f"{epochs * steps / _preset_budget(task) * 100:.2f}% of the preset's "
+                       f"{_preset_budget(task) / 1e6:g}M for {task}" for task in res)
     md.append(f"Budget per baseline run: {epochs} x {steps} = {epochs * steps:,} samples "
-              f"({epochs * steps / (PAPER_EPOCHS * 16000) * 100:.2f}% of the paper's 8M Reacher "
-              f"budget, {epochs * steps / (PAPER_EPOCHS * 20000) * 100:.2f}% of its 10M Hopper "
-              "budget). `safety_start_epoch` is the preset's scaled by epochs/500, rounded to "
-              "nearest. All other settings are the presets' (`config/<task>.yaml`).\n")
+              f"({shares}). `safety_start_epoch` is the preset's scaled by epochs/500, rounded "
+              "to nearest. All other settings are the presets' (`config/<task>.yaml`).\n")
     md.append("num_envs is set per task (`NUM_ENVS` in the script, `--num-envs TASK=N` "
               "overrides) so that every env finishes at least one episode per update; an "
               "update that finishes none reports, and decides its mode from, the mean of the "
@@ -694,6 +749,31 @@ def _samples_section(task: str, A: dict[str, Any], epochs: int, steps: int) -> l
     md.append(table(["algo", "total samples (mean ± std over seeds)",
                      "of the fixed budget", "ESPO's saving vs this algo"], rows))
     return md
+
+
+def _rebuttal_section(task: str, t: dict[str, Any]) -> list[str]:
+    """Samples to the rebuttal's EpRet target within the limit, beside the rebuttal's."""
+    rebuttal = PAPER_TARGETS.get(task)
+    if not rebuttal:
+        return []
+    target = rebuttal["target"]
+    rows = []
+    for algo, a in t["algos"].items():
+        hits = a["samples_to_rebuttal_target"]
+        got = [h for h in hits if h is not None]
+        m, s = ms(got)
+        budget = max(a["total_env_steps"])
+        paper = (_paper_samples(rebuttal["samples"][algo]) if algo in rebuttal["samples"]
+                 else "not in the rebuttal")
+        rows.append([algo, f"{kilo(m)} ± {kilo(s)}" if got else
+                     f"not reached in {budget / 1e6:.2f}M", f"{len(got)}/{len(hits)}", paper])
+    text = (f"The rebuttal's Table 1 counts the samples until EpRet reaches {target:g} with "
+            f"EpCost within b = {t['cost_limit']:g}. Here a run reaches it at the first fresh "
+            f"update where the mean EpRet of its last {SMOOTH} fresh updates is >= {target:g} "
+            "and their mean EpCost is <= b (the same test as the table below).\n")
+    return [f"### Samples to EpRet {target:g} within the limit (the rebuttal's Table 1)\n",
+            text, table(["algo", "samples (mean ± std over the seeds that reached it)",
+                         "reached", "rebuttal"], rows)]
 
 
 def _targets_section(t: dict[str, Any]) -> list[str]:
@@ -802,6 +882,7 @@ def _task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list
     A = t["algos"]
     md = [f"## {task} (cost limit b = {t['cost_limit']:g})\n", f"![{task}]({task}.png)\n"]
     md += _samples_section(task, A, epochs, steps)
+    md += _rebuttal_section(task, t)
     md += _targets_section(t)
     md += _finals_section(t)
     md += _mix_section(A)
@@ -837,9 +918,12 @@ def _task_caveats(task: str, t: dict[str, Any], epochs: int, steps: int) -> list
 def _caveats_section(res: dict[str, Any], epochs: int, steps: int,
                      load_note: str) -> list[str]:
     caveats = [
-        f"Budgets are {epochs} epochs x X={steps} instead of 500 x 16000/20000, i.e. well "
-        "under 2% of the paper's samples: these are early-training curves, and final values "
-        "are far from the paper's converged ones. ESPO's saving is set update by update "
+        f"Budgets are {epochs} epochs x X={steps} instead of the presets' "
+        + ", ".join(f"{build_config(t).epochs} x {build_config(t).steps_per_epoch}" for t in res)
+        + ", i.e. "
+        + ", ".join(f"{epochs * steps / _preset_budget(t) * 100:.1f}%" for t in res)
+        + " of the paper's samples: final values are not the paper's converged ones. "
+        "ESPO's saving is set update by update "
         "(X(1+zeta-) samples unless the soft region meets a conflict, then X(1+zeta+)), so it "
         "depends on how often that happens in the phase of training covered, not on the "
         "budget as such; whether reward and cost match the baselines at the end of a full "
@@ -882,7 +966,8 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     data = {"generated": now, "command": command, "run_command": run_command,
             "machine": machine, "epochs": epochs, "steps_per_epoch": steps,
             "num_envs": {task: t["num_envs"] for task, t in res.items()},
-            "stale_share_max": STALE_SHARE_MAX, "target_fractions": list(TARGET_FRACTIONS),
+            "stale_share_max": STALE_SHARE_MAX, "paper_targets": PAPER_TARGETS,
+            "target_fractions": list(TARGET_FRACTIONS),
             "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
             "wall_total_s": wall_total_s}
     (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
@@ -966,11 +1051,12 @@ def _comparison_observations(t: dict[str, Any]) -> list[str]:
                                  f"{ms(A[a]['ep_cost_at_espo_budget'])[0]:.2f}" for a in A)
                      + ".")
     et = ms(e["wall_time_s"])[0]
-    trpo_like = [a for a in ("pcrpo", "crpo", "trpo_lag") if a in A]
+    trpo_like = [a for a in TRUST_REGION if a in A]
     if trpo_like:
         bt = ms([v for a in trpo_like for v in A[a]["wall_time_s"]])[0]
-        lines.append(f"Wall clock: ESPO {et:.0f}s per run vs {bt:.0f}s for the TRPO-based "
-                     f"baselines ({(bt - et) / bt * 100:.1f}% less; paper: 21-38% less)"
+        lines.append(f"Wall clock: ESPO {et:.0f}s per run vs {bt:.0f}s for the trust-region "
+                     f"baselines ({', '.join(trpo_like)}: {(bt - et) / bt * 100:.1f}% less; "
+                     "paper: 21-38% less)"
                      + (f", PPO-Lagrangian {ms(A['ppo_lag']['wall_time_s'])[0]:.0f}s"
                         if "ppo_lag" in A else "") + ".")
     return lines
