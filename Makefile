@@ -7,6 +7,7 @@
 #   make test-fast        # setup, then the tests that need no ROS process and no long run
 #   make demo             # setup, then a short training run over ROS 2
 #   make mutation         # setup, then the named mutations of the algorithm code (tools/mutation.py)
+#   make readme-filmstrip RUN=runs/NAME   # the README's filmstrip picture, from that run
 #   make setup VENV=/tmp/v1   # any other environment path
 #
 # After setup nothing needs sourcing: .venv/bin/espo, .venv/bin/python -c "import espo_msgs.msg".
@@ -33,7 +34,7 @@ PKG_SRCS := setup.py setup.cfg package.xml resource/espo_ros tools/install_ros_l
 COLCON_ENV := PATH="$(V)/bin:$$PATH" AMENT_PREFIX_PATH="$(V)" CMAKE_PREFIX_PATH="$(V)" \
               COLCON_HOME="$(BUILDDIR)/colcon-home" PYTHONNOUSERSITE=1
 
-.PHONY: setup lint test test-fast demo mutation clean distclean
+.PHONY: setup lint test test-fast demo mutation readme-filmstrip clean distclean
 .DEFAULT_GOAL := setup
 
 setup: $(STAMPS)/espo_ros
@@ -95,6 +96,11 @@ demo: setup
 # fails if one survives
 mutation: setup
 	$(VPY) tools/mutation.py
+
+# docs/img/filmstrip.png (and the policy it is drawn from) from the demo run the README
+# quotes; tests/test_filmstrip.py redraws it and fails when it is not what the code draws
+readme-filmstrip: setup
+	$(VPY) tools/readme_filmstrip.py $(RUN)
 
 # build outputs and stamps (the next setup rebuilds espo_msgs and reinstalls espo_ros)
 clean:
