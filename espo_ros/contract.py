@@ -17,6 +17,7 @@ DEFAULT_NAMESPACE = "/espo"
 SIM_SPEC = "sim/spec"
 SIM_TRANSITIONS = "sim/transitions"
 SIM_RESET = "sim/reset"
+SIM_MARKERS = "sim/markers"  # one env's scene, when the sim node is asked (markers_env)
 LEARNER_COMMAND = "learner/command"
 LEARNER_STATS = "learner/stats"
 LEARNER_POLICY = "learner/policy"
@@ -33,6 +34,7 @@ RUN_INFO_TYPE = "espo_msgs/msg/RunInfo"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 RESET_TYPE = "espo_msgs/srv/Reset"
+MARKER_ARRAY_TYPE = "visualization_msgs/msg/MarkerArray"
 
 SEED_MAX = 2**63 - 1
 """Seeds travel as int64 (Reset.seed, EnvSpec.seed): env i's seed + offset + i stays below."""
@@ -83,6 +85,9 @@ STEP_QOS = QosProfile(reliability="reliable", durability="volatile", depth=1000)
 LATCHED_QOS = QosProfile(reliability="reliable", durability="transient_local", depth=1)
 STATS_QOS = QosProfile(reliability="reliable", durability="volatile", depth=1000)
 DIAGNOSTICS_QOS = QosProfile(reliability="reliable", durability="volatile", depth=10)
+# Reliable volatile, as RViz's and Foxglove's marker subscriptions ask; deep, so that a
+# recorder behind for a moment keeps every scene (a few KB each).
+MARKERS_QOS = QosProfile(reliability="reliable", durability="volatile", depth=100)
 # A subscriber that must not drop (the recorder, a replay target) keeps at least this many.
 DEEP_HISTORY = 1000
 # The recorder's reader history: one queue per topic, shared by every writer of it, so a
@@ -106,7 +111,9 @@ def sim_topics(namespace: str) -> list[Topic]:
     """The topics one sim node and the learner exchange in ``namespace``."""
     return [Topic(in_namespace(namespace, SIM_SPEC), ENV_SPEC_TYPE, LATCHED_QOS),
             Topic(in_namespace(namespace, SIM_TRANSITIONS), STEP_BATCH_TYPE, STEP_QOS),
-            Topic(in_namespace(namespace, LEARNER_COMMAND), COMMAND_BATCH_TYPE, STEP_QOS)]
+            Topic(in_namespace(namespace, LEARNER_COMMAND), COMMAND_BATCH_TYPE, STEP_QOS),
+            # Only when the sim publishes markers (off by default): no channel otherwise.
+            Topic(in_namespace(namespace, SIM_MARKERS), MARKER_ARRAY_TYPE, MARKERS_QOS)]
 
 
 def learner_topics(namespace: str) -> list[Topic]:

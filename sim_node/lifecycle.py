@@ -38,6 +38,7 @@ from espo_ros.contract import (
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.protocol import NO_SESSION, Lease, RateLimit, Signer
 from espo_ros.ros.convert import diagnostic_msg
+from espo_ros.ros.markers import MarkerPublisher
 from espo_ros.ros.node_help import parameter_error
 from espo_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 from espo_ros.ros.taker import SubscriptionTaker
@@ -92,6 +93,7 @@ class SimLifecycle(LifecycleNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.entities: list = []  # what configure creates and cleanup destroys
         self.spec_pub = self.idle_timer = None  # while active only
+        self.markers: MarkerPublisher | None = None  # configured with markers_env >= 0
         self.finished = Future()  # done a moment after shutdown: main returns
         if self.get_parameter("autostart").value:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
@@ -147,6 +149,10 @@ class SimLifecycle(LifecycleNode):
         self.entities = [(self.destroy_publisher, self.step_pub), (self.destroy_service, srv),
                          (self.destroy_subscription, sub)] + (
             [(self.destroy_publisher, self.clock_pub)] if self.clock_pub else [])
+        if p.markers_env >= 0:
+            self.markers = MarkerPublisher(self, env, p.markers_env - p.env_index_offset,
+                                           p.markers_rate, p.markers_cost_limit)
+            self.entities.append((self.destroy_publisher, self.markers.publisher))
         self.get_logger().info(f"configured: {p.task} x{p.num_envs} built and seeded; "
                                "serving once active")
         return super().on_configure(state)
@@ -210,6 +216,7 @@ class SimLifecycle(LifecycleNode):
         for destroy, entity in self.entities:
             destroy(entity)
         self.entities = []
+        self.markers = None
         if self.command_sub is not None:
             self.command_taker.subscriptions.remove(self.command_sub)
             self.command_sub = None

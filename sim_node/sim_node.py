@@ -6,7 +6,8 @@ closes the envs; shutdown exits 0. autostart (default true) configures and activ
 
 Topics (relative to the node's namespace, /espo by default):
   sim/spec (EnvSpec, latched), sim/transitions (StepBatch), learner/command (CommandBatch, in),
-  sim/reset (Reset service), /clock (sim time, never rewound), /diagnostics (rejections).
+  sim/reset (Reset service), /clock (sim time, never rewound), /diagnostics (rejections),
+  sim/markers (MarkerArray of env markers_env at markers_rate Hz of sim time; off by default).
 A reset opens a session; only that session's commands step the sims (signed with key_file
 when one is given); a command sent again is answered again, never stepped twice.
 """
@@ -49,7 +50,12 @@ from espo_ros.record.fields import f64
 from espo_ros.record.metadata import sequence_key
 from espo_ros.ros.convert import check_command, diagnostic_msg, spec_msg, step_bytes
 from espo_ros.ros.fast_cdr import deserialize
-from espo_ros.ros.node_help import declare_seconds, parameter_error, print_help_if_asked
+from espo_ros.ros.node_help import (
+    declare_number,
+    declare_seconds,
+    parameter_error,
+    print_help_if_asked,
+)
 from espo_ros.ros.spinning import join_signal_handling
 from espo_ros.ros.taker import SubscriptionTaker
 from sim_node.lifecycle import SimLifecycle
@@ -67,6 +73,9 @@ class SimParams:
     lease_timeout: float
     env_module: str = ""  # your own env (docs/own-robot.md): the module registering task
     model: str = ""  # or your own MuJoCo model's task YAML
+    markers_env: int = -1  # global index of the env whose scene is published (-1: none)
+    markers_rate: float = 10.0  # Hz of sim time
+    markers_cost_limit: float = 25.0  # the limit the markers' text shows
 
 
 class SimNode(SimLifecycle):
@@ -99,11 +108,24 @@ class SimNode(SimLifecycle):
                              "(a Gymnasium id with info['cost']; empty: a built-in task)")
         model = declare("model", "", "your own MuJoCo model: its task YAML (reward and cost "
                         "from named sensors; task must be its name)")
+        markers_env = declare("markers_env", -1, "publish sim/markers (MarkerArray) of the "
+                              "env of this global index (-1: no markers)",
+                              integer_range=[IntegerRange(from_value=-1, to_value=1 << 30,
+                                                          step=1)])
+        markers_rate = declare_number(self, "markers_rate", 10.0, "markers per second of "
+                                      "sim time", 1e-6, 1e9, "Hz", "markers per second")
+        limit = declare_number(self, "markers_cost_limit", 25.0, "the episode cost limit "
+                               "the markers' text shows", 0.0, 1e18, "", "cost")
         problem = task_problem(task, env_module, model)  # fail now, naming what is expected
+        if problem is None and markers_env >= 0 and not (
+                offset <= markers_env < offset + num_envs):
+            problem = (f"markers_env {markers_env} is not one of this sim's envs: expected "
+                       f"{offset} <= markers_env <= {offset + num_envs - 1}, or -1 for none")
         if problem is not None:
             raise ValueError(problem)
         return SimParams(task, int(num_envs), int(seed), int(offset), bool(clock),
-                         float(idle), str(key_file), float(lease), env_module, model)
+                         float(idle), str(key_file), float(lease), env_module, model,
+                         int(markers_env), float(markers_rate), float(limit))
 
     # ---------------------------------------------------------------- messages
     def publish_spec(self) -> None:
@@ -171,6 +193,8 @@ class SimNode(SimLifecycle):
         self.answers[msg.step_index] = out
         self.answers.pop(msg.step_index - len(self.groups), None)  # one round is kept
         self.step_pub.publish(out)
+        if self.markers is not None:  # after the answer: off the learner's wait
+            self.markers.after_step(first, step, self.sim_time_ns)
         if first == 0 and self.clock_pub is not None:
             sec, nanosec = divmod(self.sim_time_ns, 1_000_000_000)
             self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
@@ -233,6 +257,8 @@ class SimNode(SimLifecycle):
             self.get_logger().info(response.message)
         else:
             obs = self.env.reset(int(request.seed))
+            if self.markers is not None:
+                self.markers.reset()
             self.last_seed = int(request.seed)
             self.answers = {}  # a command from before the reset is not answered again
             self.groups, self.group_base = self.groups_of(request), self.next_step
@@ -312,7 +338,8 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     if print_help_if_asked(argv, "sim_node", __doc__, [
             "task", "num_envs", "seed", "env_index_offset", "publish_clock", "idle_timeout",
-            "key_file", "lease_timeout", "autostart", "env_module", "model"]):
+            "key_file", "lease_timeout", "autostart", "env_module", "model", "markers_env",
+            "markers_rate", "markers_cost_limit"]):
         return EXIT_OK
     rclpy.init(args=argv)
     code = EXIT_OK

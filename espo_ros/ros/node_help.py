@@ -62,11 +62,18 @@ def declare_seconds(node, name: str, default: float, description: str, low: floa
                     high: float) -> float:
     """A read-only duration parameter that takes an integer too ("step_timeout:=5" is 5.0),
     checked to ``low <= value <= high`` (NaN fails) with a one-line ValueError."""
+    return declare_number(node, name, default, description, low, high, "s", "seconds")
+
+
+def declare_number(node, name: str, default: float, description: str, low: float,
+                   high: float, unit: str, what: str) -> float:
+    """A read-only float parameter in ``unit`` (``what``: its words in the error) that
+    takes an integer too, checked as declare_seconds checks a duration."""
     node.declare_parameter(name, float(default), ParameterDescriptor(
-        description=f"{description} ({low:g} to {high:g} s)", read_only=True,
-        dynamic_typing=True))
+        description=f"{description} ({low:g} to {high:g} {unit})".replace(" )", ")"),
+        read_only=True, dynamic_typing=True))
     value = node.get_parameter(name).value
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-        raise ValueError(f"parameter {name}:={value} is invalid; expected a number of seconds, "
+        raise ValueError(f"parameter {name}:={value} is invalid; expected a number of {what}, "
                          f"{low:g} <= {name} <= {high:g}")
     return float(value)

@@ -32,6 +32,7 @@ from espo_ros.contract import (
     EXIT_SIM_TIMEOUT,
 )
 from espo_ros.envs.groups import describe_groups
+from espo_ros.envs.scene_markers import marker_parameters
 from espo_ros.protocol import write_key_file
 from espo_ros.record.metadata import run_metadata
 from espo_ros.run.children import (
@@ -118,12 +119,14 @@ def ros_list(values: list[str]) -> str:
 
 
 def sim_command(cfg: TrainConfig, namespace: str, num_envs: int, offset: int,
-                publish_clock: bool, key_file: Path | None = None) -> list[str]:
+                publish_clock: bool, key_file: Path | None = None,
+                markers: tuple[int, float] | None = None) -> list[str]:
     return [*executable("sim_node"), "--ros-args", "-r", f"__ns:={namespace}",
             "-p", f"task:={cfg.task}", "-p", f"num_envs:={num_envs}",
             "-p", f"seed:={cfg.seed}", "-p", f"env_index_offset:={offset}",
             "-p", f"publish_clock:={'true' if publish_clock else 'false'}",
-            "-p", "idle_timeout:=600.0", *key_parameter(key_file), *own_env_parameters(cfg)]
+            "-p", "idle_timeout:=600.0", *key_parameter(key_file), *own_env_parameters(cfg),
+            *marker_parameters(markers, offset, num_envs, cfg.cost_limit)]
 
 
 def own_env_parameters(cfg: TrainConfig) -> list[str]:
@@ -227,10 +230,12 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
                     recording_path: Path | None = None,
                     recorder_stall_timeout: float = RECORDER_STALL_TIMEOUT,
                     remote_sims: list[str] | None = None, key_file: Path | None = None,
-                    connect_timeout: float = 30.0) -> int:
+                    connect_timeout: float = 30.0,
+                    markers: tuple[int, float] | None = None) -> int:
     """Starts sims, recorder and learner; with ``remote_sims``, only recorder and learner,
     against the sims already running in those namespaces (signed with ``key_file``, the
-    key they were started with, if any), never starting or stopping them."""
+    key they were started with, if any), never starting or stopping them. ``markers``:
+    (global env, Hz of sim time) whose scene its sim publishes on sim/markers."""
     run_dir = Path(run_dir).resolve()
     env = ros_environment(local=not remote_sims)
     key_dir = None
@@ -253,7 +258,7 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
         with StopSignals() as signals:
             return _launch(cfg, run_dir, resume, layout, namespaces, record, step_timeout,
                            recording_path, recorder_stall_timeout, env, signals, key_file,
-                           connect_timeout)
+                           connect_timeout, markers)
     finally:
         domain.release()
         if key_dir is not None:
@@ -264,7 +269,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             layout: list[tuple[int, int]], namespaces: list[str], record: bool,
             step_timeout: float, recording_path: Path | None, stall_timeout: float,
             env: dict[str, str], signals: StopSignals, key_file: Path | None = None,
-            connect_timeout: float = 30.0) -> int:
+            connect_timeout: float = 30.0,
+            markers: tuple[int, float] | None = None) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     config_file = run_dir / "train_config.yaml"
     config_file.write_text(yaml.safe_dump(
@@ -296,7 +302,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
     try:
         for k, ((n, offset), ns) in enumerate(zip(layout, namespaces)):
             sims.append(start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0,
-                                                            key_file),
+                                                            key_file, markers),
                               new_log_path(run_dir, f"sim{k}.log")))
         if record:
             path = Path(recording_path or new_recording_path(run_dir)).resolve()
@@ -381,12 +387,13 @@ def report(outcome: Outcome, learner: Child | None, recorder: Child | None,
 def train_ros(cfg: TrainConfig, out: str | Path | None = None,
               resume: str | Path | None = None, sim_nodes: int = 1, record: bool = True,
               step_timeout: float = 10.0, remote_sims: list[str] | None = None,
-              key_file: Path | None = None, connect_timeout: float = 30.0) -> int:
+              key_file: Path | None = None, connect_timeout: float = 30.0,
+              markers: tuple[int, float] | None = None) -> int:
     run_dir = run_folder_for(cfg, out, resume)
     mcap = new_recording_path(run_dir) if record else None
     code = launch_training(cfg, run_dir=run_dir, resume=resume, sim_nodes=sim_nodes,
                            record=record, step_timeout=step_timeout, recording_path=mcap,
                            remote_sims=remote_sims, key_file=key_file,
-                           connect_timeout=connect_timeout)
+                           connect_timeout=connect_timeout, markers=markers)
     print_run_summary(run_dir, mcap)
     return code
