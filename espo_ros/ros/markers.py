@@ -4,12 +4,14 @@ espo_ros.envs.scene_markers)."""
 from __future__ import annotations
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Point
 from visualization_msgs.msg import Marker, MarkerArray
 
 from espo_ros.contract import SIM_MARKERS
 from espo_ros.envs.scene import unwrap_mujoco
 from espo_ros.envs.scene_markers import FRAME, MarkerSpec, SceneMarkers
+from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.qos import MARKERS_QOS
 
 _SHAPES = {"cube": Marker.CUBE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER,
@@ -37,15 +39,29 @@ def marker_msg(spec: MarkerSpec, stamp: Time, marker: Marker | None = None) -> M
 
 
 class MarkerPublisher:
-    """Publishes env ``index`` of ``vector_env`` on sim/markers at ``rate_hz`` of sim time."""
+    """Publishes env ``index`` of ``vector_env`` on sim/markers at ``rate_hz`` of sim time.
+
+    With a session's first markers it says on /diagnostics (node.diag_pub, level OK) which
+    env they show, so a record's diagnostics name it too."""
 
     def __init__(self, node, vector_env, index: int, rate_hz: float, cost_limit: float):
         env = vector_env.envs[index]
         model, data = unwrap_mujoco(env)
         self.scene = SceneMarkers(env, model, data, rate_hz, cost_limit)
-        self.index = index
+        self.index, self.node = index, node
         self.publisher = node.create_publisher(MarkerArray, SIM_MARKERS, MARKERS_QOS)
         self.array = MarkerArray()
+        self.announce = True
+
+    def announce_once(self) -> None:
+        self.announce = False
+        env = self.index + self.node.params.env_index_offset
+        self.node.diag_pub.publish(diagnostic_msg(
+            f"{self.node.sim_id}: markers", self.node.sim_id,
+            f"env {env} on {self.publisher.topic_name} at {self.scene.rate_hz:g} Hz of sim "
+            f"time, frame {FRAME}", {"env": env, "rate_hz": self.scene.rate_hz,
+                                     "cost_limit": self.scene.cost_limit},
+            self.node.get_clock().now().to_msg(), level=DiagnosticStatus.OK))
 
     def after_step(self, first: int, step, sim_time_ns: int) -> None:
         """After a step of envs first.. (``step`` a VectorStep): counts the env's step and
@@ -66,7 +82,10 @@ class MarkerPublisher:
             for spec, m in zip(specs, self.array.markers):
                 marker_msg(spec, stamp, m)
         self.publisher.publish(self.array)
+        if self.announce:
+            self.announce_once()
 
     def reset(self) -> None:
         """The env was reset: a new episode."""
         self.scene.tally.restart()
+        self.announce = True
