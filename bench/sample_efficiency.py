@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import csv
 import datetime as _dt
 import json
 import math
@@ -43,13 +44,16 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from safetensors import safe_open
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from espo_ros.config import build_config  # noqa: E402
+from espo_ros.record.bag import bag_file_name, bag_files  # noqa: E402
 from espo_ros.record.reader import inspect as inspect_mcap  # noqa: E402
 from espo_ros.record.report_data import RunData, load_run, summary  # noqa: E402
+from espo_ros.record.run_parts import load_run_parts  # noqa: E402
 
 DEFAULT_OUT = REPO / "bench" / "results" / "sample_efficiency"
 TASKS = ("SafetyReacher-v4", "SafetyHopperVelocity-v1")
@@ -145,7 +149,8 @@ def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
     return [*espo_executable(), "train", "--inprocess", "--task", task, "--algo", algo,
             "--seed", str(seed), "--epochs", str(epochs), "--steps-per-epoch", str(steps),
             "--num-envs", str(num_envs), "--set", f"safety_start_epoch={start}",
-            "--out", str(run_dir)]
+            # A checkpoint after every update: --continue loses at most the one in progress.
+            "--set", "checkpoint_every=1", "--out", str(run_dir)]
 
 
 def record_path(runs_dir: Path, name: str) -> Path:
@@ -163,6 +168,38 @@ def mcap_state(path: Path) -> str:
         return "complete" if inspect_mcap(path).complete else "partial"
     except Exception:  # noqa: BLE001
         return "partial"
+
+
+def checkpoint_epoch(run_dir: Path) -> int | None:
+    """Updates done at the run's checkpoint (progress.csv's rows up to it), or None."""
+    ckpt = run_dir / "checkpoint.safetensors"
+    if not ckpt.exists():
+        return None
+    try:
+        with safe_open(str(ckpt), "np") as f:  # the metadata only, no tensors
+            return int(f.metadata()["epoch"])
+    except Exception:  # noqa: BLE001  (not a readable checkpoint: the run restarts)
+        return None
+
+
+def run_state(runs_dir: Path, name: str, epochs: int) -> str:
+    """'missing', 'complete' (its newest record finished with all ``epochs`` updates),
+    'resumable' (unfinished, with a checkpoint to continue from) or 'partial'."""
+    run_dir = runs_dir / name
+    parts = bag_files(run_dir) if run_dir.is_dir() else []
+    if not parts:
+        state = mcap_state(record_path(runs_dir, name))  # an earlier benchmark's NAME.mcap
+        if state == "complete" or not run_dir.is_dir():
+            return state
+    elif mcap_state(parts[-1]) == "complete" and _last_epoch(parts[-1]) == epochs - 1:
+        return "complete"  # (a run stopped by a signal finishes its record early)
+    done = checkpoint_epoch(run_dir)
+    return "resumable" if done is not None and done < epochs else "partial"
+
+
+def _last_epoch(mcap: Path) -> int:
+    rows = load_run(mcap).rows
+    return int(rows[-1]["Train/Epoch"]) if rows else -1
 
 
 _print_lock = threading.Lock()
@@ -199,26 +236,97 @@ def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int) -> None:
             "--out or remove it")
 
 
+def _check_resumable(run_dir: Path, args: argparse.Namespace, n_envs: int) -> None:
+    """An unfinished run is continued only when it was started with this budget."""
+    cfg = json.loads((run_dir / "config.json").read_text())
+    if (cfg.get("epochs"), cfg.get("steps_per_epoch"), cfg.get("num_envs")) != (
+            args.epochs, args.steps_per_epoch, n_envs):
+        raise SystemExit(
+            f"{run_dir} was started with epochs={cfg.get('epochs')} steps_per_epoch="
+            f"{cfg.get('steps_per_epoch')} num_envs={cfg.get('num_envs')}, not "
+            f"{args.epochs}/{args.steps_per_epoch}/{n_envs}: use another --out or remove it")
+
+
 def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
          seed: int) -> Job | None:
     """The run to do for (task, algo, seed), or None when its record is complete already.
-    An unfinished record and a stale run folder are removed."""
+    With --continue an interrupted run resumes from its checkpoint into the folder's next
+    record; otherwise an unfinished record and a stale run folder are removed."""
     n_envs = args.num_envs[task]
     name = run_name(task, algo, seed, n_envs)
     run_dir, mcap = runs_dir / name, record_path(runs_dir, name)
-    state = mcap_state(mcap)
+    state = run_state(runs_dir, name, args.epochs)
     if state == "complete":
-        _check_complete(mcap, args, n_envs)
-        say(f"skip {name}: {mcap.name} exists")
+        parts = bag_files(run_dir) if run_dir.is_dir() else []
+        _check_complete(parts[-1] if parts else mcap, args, n_envs)
+        say(f"skip {name}: {(parts[-1] if parts else mcap).name} exists")
         return None
-    if state == "partial":
+    if state == "resumable" and args.continue_:
+        _check_resumable(run_dir, args, n_envs)
+        k = len(bag_files(run_dir))
+        say(f"continue {name} from its checkpoint of update {checkpoint_epoch(run_dir)} "
+            f"into {bag_file_name(run_dir, k)}")
+        cmd = [*espo_executable(), "train", "--inprocess", "--resume", str(run_dir)]
+        return name, cmd, run_dir, run_dir / bag_file_name(run_dir, k), \
+            runs_dir / f"{name}-{k}.log"
+    if state == "resumable":
+        say(f"restart {name}: unfinished; its checkpoint of update "
+            f"{checkpoint_epoch(run_dir)} is discarded (--continue resumes from it)")
+    elif state == "partial":
         say(f"restart {name}: {mcap.name} is unfinished (interrupted run)")
-        mcap.unlink()
+    if mcap.exists() and mcap.parent == runs_dir:
+        mcap.unlink()  # an earlier benchmark's unfinished NAME.mcap
     if run_dir.exists():
         shutil.rmtree(run_dir)
     mcap = run_dir / f"{name}_0.mcap"  # where the new run records
     cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir, n_envs)
     return name, cmd, run_dir, mcap, runs_dir / f"{name}.log"
+
+
+def _progress_rows(run_dir: Path) -> list[dict[str, str]]:
+    """progress.csv's rows (the trainer rewrites it after each update, resumed runs too)."""
+    try:
+        with (run_dir / "progress.csv").open(newline="") as f:
+            return list(csv.DictReader(f))
+    except OSError:
+        return []
+
+
+def _age(path: Path) -> str:
+    """How long ago the file changed (a run in progress rewrites progress.csv each update)."""
+    try:
+        return f"{(time.time() - path.stat().st_mtime) / 60:.0f} min ago"
+    except OSError:
+        return "-"
+
+
+def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
+    """One line per requested run: state, updates and env steps done, training time, ETA
+    (the remaining updates at the run's mean time per update so far)."""
+    header = ["run", "state", "updates", "env steps", "training time", "last update", "ETA"]
+    rows, left = [], []
+    for task in args.tasks:
+        for algo in args.algos:
+            for seed in args.seeds:
+                name = run_name(task, algo, seed, args.num_envs[task])
+                state = run_state(runs_dir, name, args.epochs)
+                done = _progress_rows(runs_dir / name) if state != "missing" else []
+                n = len(done)
+                spent = float(done[-1]["Time/Total"]) if done else 0.0
+                per = float(np.mean([float(r["Time/Epoch"]) for r in done])) if done \
+                    else math.nan
+                eta = 0.0 if state == "complete" else (args.epochs - n) * per
+                left.append(eta)
+                rows.append([name, state, f"{n}/{args.epochs}",
+                             f"{int(done[-1]['TotalEnvSteps']):,}" if done else "0",
+                             f"{spent / 60:.1f} min", _age(runs_dir / name / "progress.csv"),
+                             "-" if state == "complete" else
+                             (f"{eta / 60:.0f} min" if math.isfinite(eta) else "unknown")])
+    say(table(header, rows).rstrip())
+    known = [e for e in left if math.isfinite(e)]
+    say(f"remaining: {sum(known) / 60:.0f} min of training"
+        f"{' (runs not started: unknown)' if len(known) < len(left) else ''}, "
+        f"{sum(known) / 60 / args.jobs:.0f} min at {args.jobs} at a time")
 
 
 def _run_jobs(jobs: list[Job], n_parallel: int) -> list[str]:
@@ -1087,6 +1195,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=None,
                    help=f"output folder (default {DEFAULT_OUT.relative_to(REPO)}; "
                         "--quick: .../quick)")
+    p.add_argument("--continue", dest="continue_", action="store_true",
+                   help="resume interrupted runs from their checkpoints (default: restart them)")
+    p.add_argument("--status", action="store_true",
+                   help="per run: updates and steps done, training time, ETA; then exit")
     p.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the .mcap files in OUT/runs")
     p.add_argument("--quick", action="store_true",
@@ -1147,17 +1259,19 @@ def _stamped(out: Path) -> tuple[str | None, float | None, str]:
 
 
 def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
-    """The complete .mcap records of the requested runs; the others are reported, left out."""
+    """The complete runs requested (run folders, or an earlier benchmark's NAME.mcap); the
+    others are reported and left out."""
     paths = []
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
-                mcap = record_path(runs_dir, run_name(task, algo, seed, args.num_envs[task]))
-                state = mcap_state(mcap)
+                name = run_name(task, algo, seed, args.num_envs[task])
+                state = run_state(runs_dir, name, args.epochs)
                 if state == "complete":
-                    paths.append(mcap)
+                    run_dir = runs_dir / name
+                    paths.append(run_dir if bag_files(run_dir) else record_path(runs_dir, name))
                 else:
-                    say(f"report: {mcap.name} is {state}; left out")
+                    say(f"report: {name} is {state}; left out")
     if not paths:
         raise SystemExit(f"no complete .mcap records under {runs_dir}")
     return paths
@@ -1166,6 +1280,9 @@ def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     out: Path = args.out.resolve()
+    if args.status:
+        show_status(args, out / "runs")
+        return 0
     command = _this_command(argv)
     if not args.report_only:
         wall, load_note = _train(args, out, command)
@@ -1174,7 +1291,7 @@ def main(argv: list[str] | None = None) -> int:
         run_command, wall, load_note = _stamped(out)
     paths = _complete_records(args, out / "runs")
     say(f"report: loading {len(paths)} MCAP record(s)")
-    runs = [load_run(p) for p in paths]
+    runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p) for p in paths]
     res = write_report(out, runs, command, run_command, wall, load_note)
     plot_tasks(out, runs, res)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
