@@ -129,6 +129,52 @@ def test_only_the_sim_holding_the_env_gets_marker_parameters() -> None:
         "-p", "markers_env:=5", "-p", "markers_rate:=10.0", "-p", "markers_cost_limit:=3.0"]
 
 
+def fields(specs) -> list[tuple]:
+    return [(s.ns, s.id, s.shape, tuple(s.position), tuple(s.quaternion), s.scale, s.rgba,
+             s.text) for s in specs]
+
+
+@pytest.mark.parametrize("task", ["SafetyHopperVelocity-v1", "SafetyPointGoal1-v0", None])
+def test_scene_state_and_bytes_are_a_fresh_description_of_each_step(task) -> None:
+    """SceneMarkers (geoms described once, then arrays) and MarkerBytes (written once, then
+    patched) give what geom_markers + text_marker and rclpy's own Marker messages give."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from espo_ros.envs.scene import unwrap_mujoco
+    from espo_ros.envs.scene_markers import SceneMarkers, text_marker
+    from espo_ros.envs.vector_env import SafeVectorEnv
+    from espo_ros.ros.markers import MarkerBytes, marker_msg
+
+    if task is None:  # meshes, ellipsoids, an infinite plane
+        venv, env = None, None
+        model = mujoco.MjModel.from_xml_string(XML)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+    else:
+        venv = SafeVectorEnv(task, 1)
+        venv.reset(3)
+        env = venv.envs[0]
+        model, data = unwrap_mujoco(env)
+    scene = SceneMarkers(env, model, data, 10.0, 5.0)
+    encoder = MarkerBytes(scene.markers())
+    rng = np.random.default_rng(0)
+    for k in range(25):
+        if venv is not None:
+            venv.step(rng.uniform(-1, 1, (1, venv.act_dim)))
+        scene.tally.add(0.5, 1.0, k % 7 == 1)  # over the limit, episodes ending
+        fresh = geom_markers(model, data, hazards_inside(env) if env else None)
+        fresh.append(text_marker(model, data, scene.tally, fresh))
+        assert fields(scene.markers()) == fields(fresh)
+        got = encoder.encode(*scene.state(), 2, 8_000_000 * k)
+        want = MarkerArray(markers=[marker_msg(m, Time(sec=2, nanosec=8_000_000 * k))
+                                    for m in fresh])
+        # rclpy leaves its padding bytes unset: equal length and equal decoded messages
+        assert len(got) == len(serialize_message(want))
+        assert deserialize_message(got, MarkerArray) == want
+
+
 # ------------------------------------------------------------------- a real run over ROS
 RUNS = {  # name: (task, env, rate Hz, num envs, seed, cost limit)
     "hopper": ("SafetyHopperVelocity-v1", 1, 10.0, 2, 4, 25.0),

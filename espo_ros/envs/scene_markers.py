@@ -61,6 +61,7 @@ class MarkerSpec:
     text: str = ""
     points: np.ndarray | None = None  # (3T, 3) triangle corners in the marker's frame
     geom: int = -1  # the geom it draws (-1: the text)
+    hazard: int = -1  # k of hazard<k> (-1: not a hazard)
 
 
 def namespace_of(name: str, kind: str, body: str) -> str:
@@ -75,11 +76,9 @@ def namespace_of(name: str, kind: str, body: str) -> str:
     return "robot"
 
 
-def _axis(quaternion: np.ndarray) -> np.ndarray:
-    """The z axis of a w, x, y, z rotation, in world coordinates."""
-    out = np.empty(3)
-    mujoco.mju_rotVecQuat(out, np.array([0.0, 0.0, 1.0]), quaternion)
-    return out
+def _axis(data: mujoco.MjData, geom: int) -> np.ndarray:
+    """The geom's z axis in world coordinates: its rotation matrix's last column."""
+    return data.geom_xmat[geom][2::3]
 
 
 def _colour(name: str, ns: str, rgba: np.ndarray, inside: np.ndarray | None):
@@ -103,7 +102,8 @@ def geom_markers(model: mujoco.MjModel, data: mujoco.MjData,
         ns = namespace_of(v.name, v.kind, v.body)
         rgba = _colour(v.name, ns, v.rgba, inside)
         base, s = PARTS * v.index, v.size
-        one = dict(ns=ns, position=v.position, quaternion=v.quaternion, rgba=rgba, geom=v.index)
+        one = dict(ns=ns, position=v.position, quaternion=v.quaternion, rgba=rgba, geom=v.index,
+                   hazard=int(v.name[6:]) if ns == "hazards" else -1)
         if v.kind == "box":
             out.append(MarkerSpec(id=base, shape="cube", scale=tuple(2 * s), **one))
         elif v.kind in ("sphere", "ellipsoid"):
@@ -113,7 +113,7 @@ def geom_markers(model: mujoco.MjModel, data: mujoco.MjData,
             d = 2 * s[0]
             out.append(MarkerSpec(id=base, shape="cylinder", scale=(d, d, 2 * s[1]), **one))
             if v.kind == "capsule":
-                axis = _axis(v.quaternion) * s[1]
+                axis = _axis(data, v.index) * s[1]
                 for part, sign in ((1, -1.0), (2, 1.0)):
                     end = dict(one, position=v.position + sign * axis)
                     out.append(MarkerSpec(id=base + part, shape="sphere", scale=(d, d, d),
@@ -212,7 +212,8 @@ class SimRateGate:
 @dataclass
 class SceneMarkers:
     """One env's markers: its tally, rate gate and mesh cache (``model``/``data`` the env's,
-    from espo_ros.envs.scene.unwrap_mujoco)."""
+    from espo_ros.envs.scene.unwrap_mujoco). Which geoms, their shapes and sizes are taken
+    at the first call; poses, hazard colours and the text at every one."""
 
     env: object
     model: mujoco.MjModel
@@ -222,22 +223,59 @@ class SceneMarkers:
     gate: SimRateGate = field(init=False)
     tally: EpisodeTally = field(init=False)
     meshes: dict[int, np.ndarray] = field(default_factory=dict)
+    specs: list[MarkerSpec] | None = None  # the geoms' markers, described at the first call
 
     def __post_init__(self) -> None:
         self.gate = SimRateGate(self.rate_hz)
         self.tally = EpisodeTally(self.cost_limit)
 
-    def after_step(self, reward: float, cost: float, done: bool,
-                   sim_time_ns: int) -> list[MarkerSpec] | None:
-        """Counts the env's step; the markers of its state now when they are due."""
+    def after_step(self, reward: float, cost: float, done: bool, sim_time_ns: int) -> bool:
+        """Counts the env's step; whether its markers are due now."""
         self.tally.add(reward, cost, done)
-        if not self.gate.due(sim_time_ns):
-            return None
-        return self.markers()
+        return self.gate.due(sim_time_ns)
 
     def markers(self) -> list[MarkerSpec]:
-        specs = geom_markers(self.model, self.data, hazards_inside(self.env), self.meshes)
-        return [*specs, text_marker(self.model, self.data, self.tally, specs)]
+        """The geoms at their poses now, and the text (the last)."""
+        poses, rgba, text = self.state()
+        out = []
+        for spec, pose, colour in zip(self.specs, poses, rgba):
+            out.append(MarkerSpec(**{**spec.__dict__, "position": pose[:3],
+                                     "quaternion": pose[[6, 3, 4, 5]],
+                                     "rgba": tuple(float(c) for c in colour)}))
+        return [*out, text]
+
+    def _describe(self) -> None:
+        self.specs = geom_markers(self.model, self.data, hazards_inside(self.env), self.meshes)
+        self._geoms = np.array([s.geom for s in self.specs], dtype=int)
+        unique, self._row = np.unique(self._geoms, return_inverse=True)
+        self._unique = unique.tolist()
+        # A capsule's ends: -/+ half-length along the geom's z (0 for the rest: x + 0 = x).
+        sign = np.array([(0.0, -1.0, 1.0)[s.id - PARTS * s.geom] for s in self.specs])
+        self._offset = sign * self.model.geom_size[self._geoms, 1]
+        self._rgba = np.array([s.rgba for s in self.specs], dtype=np.float64)
+        self._hazard = np.array([s.hazard for s in self.specs], dtype=int)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, MarkerSpec]:
+        """Each geom marker's pose now as (x, y, z, qx, qy, qz, qw) rows (ROS's order), their
+        colours (rows of r, g, b, a) and the text marker: what geom_markers and text_marker
+        give, in arrays, for the sim node's bytes."""
+        if self.specs is None:
+            self._describe()
+        data, g = self.data, self._geoms
+        quats = np.empty((len(self._unique), 4))
+        for row, geom in enumerate(self._unique):
+            mujoco.mju_mat2Quat(quats[row], data.geom_xmat[geom])
+        poses = np.empty((len(g), 7))
+        poses[:, :3] = data.geom_xpos[g] + self._offset[:, None] * data.geom_xmat[g][:, 2::3]
+        poses[:, 3:6], poses[:, 6] = quats[self._row, 1:], quats[self._row, 0]
+        rgba = self._rgba
+        hazards = self._hazard >= 0
+        if hazards.any():
+            inside = hazards_inside(self.env)
+            rgba = rgba.copy()
+            rgba[hazards] = np.where(inside[self._hazard[hazards]][:, None],
+                                     HAZARD_INSIDE_RGBA, HAZARD_RGBA)
+        return poses, rgba, text_marker(self.model, self.data, self.tally, self.specs)
 
 
 def marker_parameters(markers: tuple[int, float] | None, offset: int, num_envs: int,
