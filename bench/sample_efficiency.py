@@ -1056,8 +1056,41 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
+def unfinished_run(run: RunData, epochs: int) -> dict[str, Any]:
+    """What an unfinished run has shown so far (it is in no other table)."""
+    ret = trailing_mean(run.column("Metrics/EpRet")[fresh(run)], SMOOTH)
+    rebuttal = PAPER_TARGETS.get(run.task)
+    return {"run": run.name, "task": run.task, "algo": run.algo, "seed": run.seed,
+            "updates_done": len(run.rows), "epochs": epochs,
+            "total_env_steps": int(run.rows[-1]["TotalEnvSteps"]),
+            "last_ep_ret": float(ret[-1]) if ret.size else math.nan,
+            "last_ep_cost": float(trailing_mean(
+                run.column("Metrics/EpCost")[fresh(run)], SMOOTH)[-1]) if ret.size else math.nan,
+            "rebuttal_target": rebuttal["target"] if rebuttal else None,
+            "samples_to_rebuttal_target": samples_to_target(run, rebuttal["target"],
+                                                            run.cost_limit)
+            if rebuttal else None}
+
+
+def _unfinished_section(unfinished: list[dict[str, Any]]) -> list[str]:
+    if not unfinished:
+        return []
+    rows = [[u["run"], f"{u['updates_done']}/{u['epochs']}", f"{u['total_env_steps']:,}",
+             f"{fmt(u['last_ep_ret'], '.2f')} / {fmt(u['last_ep_cost'], '.2f')}",
+             "-" if u["rebuttal_target"] is None else
+             (f"{kilo(u['samples_to_rebuttal_target'])}"
+              if u["samples_to_rebuttal_target"] is not None
+              else f"not reached in {u['total_env_steps']:,}")] for u in unfinished]
+    return ["## Unfinished runs (in no table or plot above)\n",
+            f"Still training or interrupted (`--continue` resumes them). EpRet / EpCost: mean "
+            f"of the last {SMOOTH} fresh updates so far.\n",
+            table(["run", "updates", "env steps", "EpRet / EpCost so far",
+                   "samples to the rebuttal's target within the limit"], rows)]
+
+
 def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
-                 wall_total_s: float | None, load_note: str = "") -> dict[str, Any]:
+                 wall_total_s: float | None, load_note: str = "",
+                 unfinished: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """OUT/README.md and OUT/results.json from the runs; returns the analysis by task."""
     res = analyse(runs)
     now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
@@ -1069,6 +1102,7 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     md += _scaling_section(res, epochs, steps)
     for task, t in res.items():
         md += _task_section(task, t, epochs, steps)
+    md += _unfinished_section(unfinished or [])
     md += _caveats_section(res, epochs, steps, load_note)
     (out / "README.md").write_text("\n".join(md))
     data = {"generated": now, "command": command, "run_command": run_command,
@@ -1077,7 +1111,7 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
             "stale_share_max": STALE_SHARE_MAX, "paper_targets": PAPER_TARGETS,
             "target_fractions": list(TARGET_FRACTIONS),
             "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
-            "wall_total_s": wall_total_s}
+            "wall_total_s": wall_total_s, "unfinished": unfinished or []}
     (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     return res
 
@@ -1272,9 +1306,20 @@ def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
                     paths.append(run_dir if bag_files(run_dir) else record_path(runs_dir, name))
                 else:
                     say(f"report: {name} is {state}; left out")
-    if not paths:
-        raise SystemExit(f"no complete .mcap records under {runs_dir}")
     return paths
+
+
+def _unfinished_folders(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
+    """Run folders of the requested runs that hold records with updates but are not done."""
+    found = []
+    for task in args.tasks:
+        for algo in args.algos:
+            for seed in args.seeds:
+                name = run_name(task, algo, seed, args.num_envs[task])
+                if run_state(runs_dir, name, args.epochs) in ("resumable", "partial") \
+                        and bag_files(runs_dir / name) and _progress_rows(runs_dir / name):
+                    found.append(runs_dir / name)
+    return found
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1292,7 +1337,17 @@ def main(argv: list[str] | None = None) -> int:
     paths = _complete_records(args, out / "runs")
     say(f"report: loading {len(paths)} MCAP record(s)")
     runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p) for p in paths]
-    res = write_report(out, runs, command, run_command, wall, load_note)
+    unfinished = [unfinished_run(load_run_parts(d)[0], args.epochs)
+                  for d in _unfinished_folders(args, out / "runs")]
+    if not runs:
+        if not unfinished:
+            raise SystemExit(f"no run with recorded updates under {out / 'runs'}")
+        (out / "README.md").write_text("\n".join([
+            "# Sample efficiency: no run finished yet\n", f"- Report command: `{command}`\n",
+            *_unfinished_section(unfinished)]))
+        say(f"report: wrote {out / 'README.md'} (unfinished runs only)")
+        return 0
+    res = write_report(out, runs, command, run_command, wall, load_note, unfinished)
     plot_tasks(out, runs, res)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
         f"{', '.join(f'{t}.png' for t in res)}")
