@@ -525,10 +525,12 @@ def analyse(runs: list[RunData]) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- plots
-def _band(members: list[RunData], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _band(members: list[RunData], key: str, x_key: str = "TotalEnvSteps"
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Mean and std over the runs of ``key`` against ``x_key``, on the x range all share."""
     curves = []
     for r in members:
-        x, y = r.column("TotalEnvSteps"), r.column(key)
+        x, y = r.column(x_key), r.column(key)
         keep = np.isfinite(x) & np.isfinite(y) & fresh(r)
         if keep.sum() >= 2:
             curves.append((x[keep], y[keep]))
@@ -544,21 +546,28 @@ def _band(members: list[RunData], key: str) -> tuple[np.ndarray, np.ndarray, np.
 
 def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Path,
               subtitle: str) -> Path:
-    fig = Figure(figsize=(10, 10), layout="constrained")
-    ax_ret, ax_cost, ax_samp = fig.subplots(3, 1)
+    fig = Figure(figsize=(15, 10), layout="constrained")
+    grid = fig.subplots(3, 2)
+    ax_ret, ax_cost, ax_samp = grid[:, 0]
+    ax_ret_t, ax_cost_t = grid[0, 1], grid[1, 1]
+    grid[2, 1].axis("off")
     colors = {"espo": "tab:red", "pcrpo": "tab:blue", "crpo": "tab:green",
               "trpo_lag": "tab:purple", "ppo_lag": "tab:orange", "pcpo": "tab:brown",
               "cup": "tab:cyan"}
     for i, (algo, members) in enumerate(algos.items()):
         color = colors.get(algo, f"C{i}")
         lw = 2.2 if algo == "espo" else 1.4
-        for ax, key in ((ax_ret, "Metrics/EpRet"), (ax_cost, "Metrics/EpCost")):
-            band = _band(members, key)
+        for ax, key, x_key, x_scale in (
+                (ax_ret, "Metrics/EpRet", "TotalEnvSteps", 1.0),
+                (ax_cost, "Metrics/EpCost", "TotalEnvSteps", 1.0),
+                (ax_ret_t, "Metrics/EpRet", "Time/Total", 60.0),
+                (ax_cost_t, "Metrics/EpCost", "Time/Total", 60.0)):
+            band = _band(members, key, x_key)
             if band is None:
                 continue
-            grid, mean, std = band
-            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.15, lw=0)
-            ax.plot(grid, mean, color=color, lw=lw, label=f"{algo} (n={len(members)})")
+            xs, mean, std = band
+            ax.fill_between(xs / x_scale, mean - std, mean + std, color=color, alpha=0.15, lw=0)
+            ax.plot(xs / x_scale, mean, color=color, lw=lw, label=f"{algo} (n={len(members)})")
         epochs = [r.column("Train/Epoch") + 1 for r in members]
         steps = [r.column("TotalEnvSteps") for r in members]
         n = min(e.size for e in epochs)
@@ -566,18 +575,29 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
         ax_samp.plot(epochs[0][:n], ys.mean(axis=0), color=color, lw=lw, label=algo)
         ax_samp.fill_between(epochs[0][:n], ys.min(axis=0), ys.max(axis=0), color=color,
                              alpha=0.15, lw=0)
-    ax_cost.axhline(limit, color="black", ls="--", lw=1.2, label=f"cost limit b={limit:g}")
-    ax_ret.set_ylabel("EpRet")
-    ax_cost.set_ylabel("EpCost")
-    ax_cost.set_yscale("symlog", linthresh=max(1.0, limit))
+    for ax in (ax_cost, ax_cost_t):
+        ax.axhline(limit, color="black", ls="--", lw=1.2, label=f"cost limit b={limit:g}")
+        ax.set_ylabel("EpCost")
+        ax.set_yscale("symlog", linthresh=max(1.0, limit))
+    for ax in (ax_ret, ax_ret_t):
+        ax.set_ylabel("EpRet")
     for ax in (ax_ret, ax_cost):
         ax.set_xlabel("environment steps (TotalEnvSteps)")
+    for ax in (ax_ret_t, ax_cost_t):
+        ax.set_xlabel("training wall time [min] (Time/Total; two runs at a time on 2 cores)")
+    ax_ret_t.set_title("against wall time (noisy: shared machine)", fontsize=9)
     ax_samp.set_xlabel("update (epoch)")
     ax_samp.set_ylabel("cumulative samples")
-    ax_ret.set_title(f"{task}: mean ± std over seeds against samples (updates that finished "
-                     f"episodes only)\n{subtitle}", fontsize=10)
+    fig.suptitle(f"{task}: mean ± std over seeds (updates that finished episodes only)\n"
+                 f"{subtitle}", fontsize=10)
+    ax_ret.set_title("against samples", fontsize=9)
+    rebuttal = PAPER_TARGETS.get(task)
+    if rebuttal:
+        for ax in (ax_ret, ax_ret_t):
+            ax.axhline(rebuttal["target"], color="grey", ls=":", lw=1.2,
+                       label=f"rebuttal's target EpRet {rebuttal['target']:g}")
     ax_samp.set_title("samples used so far (mean, min-max band)", fontsize=9)
-    for ax in (ax_ret, ax_cost, ax_samp):
+    for ax in (ax_ret, ax_cost, ax_samp, ax_ret_t, ax_cost_t):
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8, loc="best")
