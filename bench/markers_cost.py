@@ -53,7 +53,7 @@ class MarkerSim(tp.Sim):
 
 
 def run_variant(tag: str, task: str, n: int, rate: float | None, steps: int,
-                warmup: int) -> dict:
+                warmup: int, listen: bool = True) -> dict:
     from visualization_msgs.msg import MarkerArray
 
     from espo_ros.ros.qos import MARKERS_QOS
@@ -64,9 +64,10 @@ def run_variant(tag: str, task: str, n: int, rate: float | None, steps: int,
     try:
         learner = tp.RosLearner(f"mkbench_{tag}", [ns])
         got = [0]
-        learner.node.create_subscription(MarkerArray, f"{ns}/sim/markers",
-                                         lambda _: got.__setitem__(0, got[0] + 1),
-                                         MARKERS_QOS, raw=True)
+        if listen:
+            learner.node.create_subscription(MarkerArray, f"{ns}/sim/markers",
+                                             lambda _: got.__setitem__(0, got[0] + 1),
+                                             MARKERS_QOS, raw=True)
         env = learner.env
         env.reset(tp.SEED)
         rng = np.random.default_rng(0)
@@ -136,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=10.0)
     p.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     p.add_argument("--out", default=str(tp.RESULTS / "markers_cost"))
+    p.add_argument("--cases", default=None, help="e.g. SafetyPointGoal1-v0:1 (default: all)")
+    p.add_argument("--no-listener", action="store_true", help="no subscription on "
+                   "sim/markers in the learner's process (the sim still publishes)")
     args = p.parse_args(argv)
     rclpy.init()
     load_before = os.getloadavg()
@@ -145,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
               f" us of thread CPU (physics step {cost['physics_step_us']:.0f} us)", flush=True)
     cases = []
     try:
-        for task, n in CASES:
+        chosen = CASES if not args.cases else [(c.split(":")[0], int(c.split(":")[1]))
+                                                for c in args.cases.split(",")]
+        for task, n in chosen:
             steps = (600 if args.quick else 3000) // (1 if n == 1 else 4)
             reps = []
             for rep in range(args.reps):
@@ -153,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                 pair = {}
                 for name, rate in variants[rep % 2:] + variants[:rep % 2]:
                     r = run_variant(f"{len(cases)}_{rep}_{name}", task, n, rate, steps,
-                                    steps // 10)
+                                    steps // 10, listen=not args.no_listener)
                     pair[name] = r
                     print(f"{task} N={n:<2} rep {rep} markers {name:3s} "
                           f"{r['env_steps_per_s']:7.0f} env steps/s  step median "
