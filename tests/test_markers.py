@@ -260,6 +260,7 @@ def test_recorded_markers_are_mujoco_poses_of_the_same_step(records, name) -> No
               for a in arrays]
     assert stamps and all(t % dt_ns == 0 for t in stamps)
     steps = [t // dt_ns for t in stamps]
+    assert min(steps) >= 1, "a marker stamped before the first step"
     # The rate: the first step of every 1/rate s of sim time, no period skipped.
     period = round(1e9 / rate)
     assert [t // period for t in stamps] == list(range(len(stamps)))
