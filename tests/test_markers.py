@@ -175,6 +175,31 @@ def test_scene_state_and_bytes_are_a_fresh_description_of_each_step(task) -> Non
         assert deserialize_message(got, MarkerArray) == want
 
 
+@pytest.mark.parametrize(("args", "says"), [
+    (["--num-envs", "2", "--markers-env", "2"], "--markers-env 2 is invalid; expected an env "
+     "index 0 <= I < num_envs (2)"),
+    (["--markers-env", "0", "--markers-rate", "0"], "--markers-rate 0.0 is invalid"),
+    (["--inprocess", "--markers-env", "0"], "--inprocess has no sim node"),
+])
+def test_espo_train_refuses_bad_marker_options_in_one_line(tmp_path, args, says) -> None:
+    done = subprocess.run([sys.executable, "-m", "espo_ros.cli", "train", *args, "--out",
+                           str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert says in done.stderr and not (tmp_path / "run").exists()
+
+
+@pytest.mark.ros
+def test_sim_node_refuses_an_env_it_does_not_hold() -> None:
+    from conftest import node_executable
+
+    done = subprocess.run([node_executable("sim_node"), "--ros-args", "-p", "num_envs:=2",
+                           "-p", "env_index_offset:=4", "-p", "markers_env:=1"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr.strip() == ("sim_node: error: markers_env 1 is not one of this sim's "
+                                   "envs: expected 4 <= markers_env <= 5, or -1 for none")
+
+
 # ------------------------------------------------------------------- a real run over ROS
 RUNS = {  # name: (task, env, rate Hz, num envs, seed, cost limit)
     "hopper": ("SafetyHopperVelocity-v1", 1, 10.0, 2, 4, 25.0),
