@@ -105,7 +105,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                      record=not args.no_record, step_timeout=args.step_timeout,
                      remote_sims=remote_sims(args) or None,
                      key_file=Path(args.key_file).resolve() if args.key_file else None,
-                     connect_timeout=args.connect_timeout)
+                     connect_timeout=args.connect_timeout,
+                     markers=(args.markers_env, args.markers_rate)
+                     if args.markers_env is not None else None)
 
 
 # An absolute ROS namespace: /token(/token)*, each token a letter or _ then [A-Za-z0-9_].
@@ -138,6 +140,15 @@ def check_ros_options(args: argparse.Namespace, num_envs: int) -> None:
                           f"namespaces, at most num_envs ({num_envs})")
     if args.key_file:
         read_key_file(args.key_file)  # unreadable, open to others, short: one line now
+    if args.markers_env is not None and (args.inprocess or sims):
+        raise ConfigError("--markers-env is for the sims espo train starts; --inprocess has "
+                          "no sim node, and sims of --remote-sims take -p markers_env:=I")
+    if args.markers_env is not None and not 0 <= args.markers_env < num_envs:
+        raise ConfigError(f"--markers-env {args.markers_env} is invalid; expected an env "
+                          f"index 0 <= I < num_envs ({num_envs})")
+    if not args.markers_rate > 0:
+        raise ConfigError(f"--markers-rate {args.markers_rate} is invalid; expected markers "
+                          "per second of sim time > 0")
     if args.sim_nodes is not None and not 1 <= args.sim_nodes <= num_envs:
         raise ConfigError(f"--sim-nodes {args.sim_nodes} is invalid; expected 1 <= sim-nodes "
                           f"<= num_envs ({num_envs})")
@@ -204,9 +215,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     from espo_ros.record.report import write_report  # matplotlib: only for this command
 
     out = Path(args.out or "report")
-    write_report([resolve_record(p) for p in args.files], out)
+    records = [resolve_record(p) for p in args.files]
+    write_report(records, out)
     print((out / "report.txt").read_text())
-    print(f"espo report: wrote {out}/ (report.txt, progress.csv per run, PNG plots)")
+    film = ""
+    if not args.no_filmstrip:
+        from espo_ros.deploy.filmstrip import report_filmstrip  # torch: only for the filmstrip
+
+        film = report_filmstrip(records[0], out)
+    print(f"espo report: wrote {out}/ (report.txt, progress.csv per run, PNG plots{film})")
     return 0
 
 
@@ -273,6 +290,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--connect-timeout", type=float, default=30.0,
                        help="ROS mode: seconds to wait at start for every sim's EnvSpec")
     train.add_argument("--no-record", action="store_true", help="do not write the MCAP record")
+    train.add_argument("--markers-env", type=int, default=None, metavar="I",
+                       help="ROS mode: env I's sim publishes its scene (visualization_msgs/"
+                       "MarkerArray on sim/markers, recorded) for RViz and Foxglove")
+    train.add_argument("--markers-rate", type=float, default=10.0, metavar="HZ",
+                       help="markers per second of sim time (default 10)")
     train.set_defaults(func=cmd_train)
 
     envs = sub.add_parser("envs", help="list the safe tasks")
@@ -285,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="tables, progress.csv and plots of run records")
     report.add_argument("files", nargs="+", help="run folders or .mcap records")
     report.add_argument("--out", default=None, help="output folder (default ./report)")
+    report.add_argument("--no-filmstrip", action="store_true",
+                        help="skip filmstrip.png (frames of an episode of the first run's "
+                        "final policy, replayed here)")
     report.set_defaults(func=cmd_report)
 
     replay = sub.add_parser("replay", help="publish a record on ROS 2 (like ros2 bag play)")
