@@ -21,7 +21,7 @@ from espo_ros.envs import register_tasks
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.protocol import read_key_file
-from espo_ros.record.bag import resolve_record
+from espo_ros.record.bag import bag_files, resolve_record
 from espo_ros.record.reader import check_input_file, inspect, recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import resolve_checkpoint
@@ -216,7 +216,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     out = Path(args.out or "report")
     records = [resolve_record(p) for p in args.files]
-    write_report(records, out)
+    # A run folder with records is read whole (a resumed run's every part), else the file.
+    write_report([p if Path(p).is_dir() and bag_files(Path(p)) else r
+                  for p, r in zip(args.files, records)], out)
     print((out / "report.txt").read_text())
     film = ""
     if not args.no_filmstrip:

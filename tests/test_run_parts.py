@@ -65,6 +65,12 @@ def test_a_killed_and_resumed_run_reads_as_the_run_that_never_stopped(tmp_path: 
     assert [r["Train/Epoch"] for r in load_part(part0)[0].rows] == [0, 1, 2]
     assert load_run(cut / "cut_1.mcap").rows[0]["Train/Epoch"] == 2
     assert not inspect(part0).complete
+    # espo report of the folder reads the whole run too.
+    report = subprocess.run([*TRAIN[:3], "report", str(cut), "--out", str(tmp_path / "rep"),
+                             "--no-filmstrip"], capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    csv_rows = (tmp_path / "rep" / "cut" / "progress.csv").read_text().splitlines()
+    assert len(csv_rows) == 1 + EPOCHS
 
 
 def test_a_folder_without_records_is_refused(tmp_path: Path) -> None:

@@ -42,6 +42,7 @@ from espo_ros.record.report_plots import (
     plot_returns_costs,
     plot_samples,
 )
+from espo_ros.record.run_parts import load_run_parts
 
 __all__ = [
     "BOOL_KEYS",
@@ -142,14 +143,15 @@ def write_report(paths: Sequence[str | os.PathLike[str]], out_dir: Path) -> Repo
     """Load every recording and write the report into ``out_dir``.
 
     Writes ``<stem>/progress.csv`` and ``<stem>/config.json`` per run, ``report.txt``,
-    ``returns_costs.png``, ``samples.png`` and ``conflict.png``.
+    ``returns_costs.png``, ``samples.png`` and ``conflict.png``. A run folder is read over
+    all its records (a resumed run's ``RUN_0.mcap``, ``RUN_1.mcap``, ...: run_parts).
 
     Raises:
         ValueError: no paths, or a file :func:`load_run` rejects (nothing is written then).
     """
     if not paths:
         raise ValueError("write_report needs at least one recording")
-    runs = [load_run(p) for p in paths]
+    runs = [load_run_parts(p)[0] if Path(p).is_dir() else load_run(p) for p in paths]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summaries = [summary(r) for r in runs]
