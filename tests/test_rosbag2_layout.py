@@ -7,6 +7,7 @@ decoder does it (transcribed below from its source), and against what the .mcap 
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
 import signal
@@ -244,9 +245,15 @@ def test_commands_take_the_folder_or_the_file_alike(resumed_run, tmp_path):
     ev = espo("eval", str(out), "--episodes", "1")
     assert ev.returncode == 0 and "mean over 1: EpRet" in ev.stdout, ev.stderr
     assert ev.stdout == espo("eval", str(newest), "--episodes", "1").stdout
-    rep = espo("report", str(out), "--out", str(tmp_path / "rep"))
+    # report reads the folder as the whole run (both records), a file as that record alone.
+    rep = espo("report", str(out), str(newest), "--out", str(tmp_path / "rep"),
+               "--no-filmstrip")
     assert rep.returncode == 0, rep.stderr
-    assert (tmp_path / "rep" / "run_1" / "progress.csv").exists()
+    whole, part = ([{k: v for k, v in r.items() if not k.startswith("Time/")}
+                    for r in csv.DictReader((tmp_path / "rep" / name / "progress.csv").open())]
+                   for name in ("run", "run_1"))
+    assert (len(whole), len(part)) == (2, 1)  # updates 0 and 1 / update 1
+    assert whole[1] == part[0]  # (Time/Total continues across the parts in the whole run)
     # A single-file record as older versions wrote it, beside its folder: still read.
     old = tmp_path / "old-run.mcap"
     shutil.copy(out / "run_0.mcap", old)
