@@ -90,15 +90,17 @@ def cmd_envs(_: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from espo_ros.run.inprocess import train_inprocess  # torch: only for the commands that train
-    from espo_ros.run.launcher import train_ros  # torch via the run folder: idem
-
     if args.resume and not Path(args.resume).exists():
         raise ConfigError(f"--resume {args.resume}: no such checkpoint or run folder")
     cfg = config_from_args(args)
     check_ros_options(args, cfg.num_envs)  # like every setting: before any file exists
     if cfg.env_module or cfg.model:  # your own env, built once: its problem before any file
         SafeVectorEnv(cfg.task, 1, env_module=cfg.env_module, model=cfg.model).close()
+    # torch (5 s to import on a loaded 2-core machine): only once every check has passed,
+    # so a refused command answers at once.
+    from espo_ros.run.inprocess import train_inprocess
+    from espo_ros.run.launcher import train_ros
+
     if args.inprocess:
         return train_inprocess(cfg, out=args.out, resume=args.resume, record=not args.no_record)
     return train_ros(cfg, out=args.out, resume=args.resume, sim_nodes=args.sim_nodes or 1,
