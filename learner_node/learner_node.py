@@ -13,6 +13,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import rclpy
 from espo_msgs.msg import PolicyCheckpoint, RunInfo, UpdateStats
@@ -23,9 +24,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT
-from espo_ros.algo.state import policy_payload
-from espo_ros.algo.trainer import Metrics, Trainer
 from espo_ros.config import (
     CONFIG_FIELDS,
     DEFAULT_TASK,
@@ -57,8 +55,10 @@ from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 from espo_ros.run.folder import RunFolder, default_run_name
-from espo_ros.run.session import run_training
 from espo_ros.run.signals import take_sigint
+
+if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
+    from espo_ros.algo.trainer import Metrics, Trainer
 
 
 class LearnerNode(Node):
@@ -169,6 +169,9 @@ class LearnerNode(Node):
         self.stats_pub.publish(stats_msg(row, self.get_clock().now().nanoseconds))
 
     def publish_policy(self, trainer: Trainer) -> None:
+        from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT  # torch: see train_with
+        from espo_ros.algo.state import policy_payload
+
         payload = policy_payload(trainer)  # safetensors of policy + normaliser, never pickle
         self.policy_pub.publish(to_msg(PolicyCheckpoint, policy_fields(
             trainer.epoch, CHECKPOINT_FORMAT, payload, self.get_clock().now().nanoseconds)))
@@ -231,6 +234,11 @@ def run(node: LearnerNode) -> int:
 
 
 def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int:
+    # torch (seconds to import on a loaded machine) only now: a node refusing a parameter or
+    # finding no sim answers without it.
+    from espo_ros.algo.trainer import Trainer
+    from espo_ros.run.session import run_training
+
     log = node.get_logger()
     run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
     resume = node.param("resume") or None
