@@ -49,7 +49,7 @@ from safetensors import safe_open
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from espo_ros.config import build_config  # noqa: E402
+from espo_ros.config import build_config, parse_set_options  # noqa: E402
 from espo_ros.record.bag import bag_file_name, bag_files  # noqa: E402
 from espo_ros.record.reader import inspect as inspect_mcap  # noqa: E402
 from espo_ros.record.report_data import RunData, load_run, summary  # noqa: E402
@@ -144,13 +144,16 @@ def run_name(task: str, algo: str, seed: int, num_envs: int = DEFAULT_NUM_ENVS) 
 
 
 def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
-                  run_dir: Path, num_envs: int = DEFAULT_NUM_ENVS) -> list[str]:
+                  run_dir: Path, num_envs: int = DEFAULT_NUM_ENVS,
+                  settings: tuple[str, ...] = ()) -> list[str]:
+    """``settings``: --set KEY=VALUE items for every run (an ablation: its own --out)."""
     start, _, _ = scaled_safety_start(task, epochs)
     return [*espo_executable(), "train", "--inprocess", "--task", task, "--algo", algo,
             "--seed", str(seed), "--epochs", str(epochs), "--steps-per-epoch", str(steps),
             "--num-envs", str(num_envs), "--set", f"safety_start_epoch={start}",
             # A checkpoint after every update: --continue loses at most the one in progress.
-            "--set", "checkpoint_every=1", "--out", str(run_dir)]
+            "--set", "checkpoint_every=1",
+            *(arg for item in settings for arg in ("--set", item)), "--out", str(run_dir)]
 
 
 def record_path(runs_dir: Path, name: str) -> Path:
@@ -236,6 +239,18 @@ def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int) -> None:
             "--out or remove it")
 
 
+def _check_settings(run_dir: Path, args: argparse.Namespace) -> None:
+    """A run is reused or continued only when its settings are this campaign's --set ones."""
+    cfg_path = run_dir / "config.json"
+    if not args.set or not cfg_path.exists():
+        return
+    cfg = json.loads(cfg_path.read_text())
+    for key, value in parse_set_options(args.set).items():
+        if cfg.get(key) != value:
+            raise SystemExit(f"{run_dir} was trained with {key}={cfg.get(key)!r}, not "
+                             f"{value!r} (--set): use another --out or remove it")
+
+
 def _check_resumable(run_dir: Path, args: argparse.Namespace, n_envs: int) -> None:
     """An unfinished run is continued only when it was started with this budget."""
     cfg = json.loads((run_dir / "config.json").read_text())
@@ -256,6 +271,8 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
     name = run_name(task, algo, seed, n_envs)
     run_dir, mcap = runs_dir / name, record_path(runs_dir, name)
     state = run_state(runs_dir, name, args.epochs)
+    if state in ("complete", "resumable") and run_dir.is_dir():
+        _check_settings(run_dir, args)
     if state == "complete":
         parts = bag_files(run_dir) if run_dir.is_dir() else []
         _check_complete(parts[-1] if parts else mcap, args, n_envs)
@@ -279,7 +296,8 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
     if run_dir.exists():
         shutil.rmtree(run_dir)
     mcap = run_dir / f"{name}_0.mcap"  # where the new run records
-    cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir, n_envs)
+    cmd = train_command(task, algo, seed, args.epochs, args.steps_per_epoch, run_dir, n_envs,
+                        tuple(args.set))
     return name, cmd, run_dir, mcap, runs_dir / f"{name}.log"
 
 
@@ -1246,6 +1264,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="envs for TASK (repeatable; default per task: "
                         + ", ".join(f"{t}={n}" for t, n in NUM_ENVS.items()) + ")")
     p.add_argument("--jobs", type=int, default=2, help="training processes at once (default 2)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting for every run (repeatable), e.g. an ablation of the presets; "
+                        "give it its own --out (run names do not carry it)")
     p.add_argument("--out", type=Path, default=None,
                    help=f"output folder (default {DEFAULT_OUT.relative_to(REPO)}; "
                         "--quick: .../quick)")
