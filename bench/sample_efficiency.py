@@ -84,6 +84,8 @@ NUM_ENVS_WHY = {
     "SafetyCarGoal1-v0": "as SafetyPointGoal1-v0",
 }
 PAPER_EPOCHS = 500
+# The policy step's modes (ESPO/Mode): the trainer's four, and PCPO's projection step.
+STEP_MODES = ("reward", "soft", "cost", "lagrangian", "projection")
 ALGO_ORDER = ("espo", "pcrpo", "crpo", "pcpo", "cup", "trpo_lag", "ppo_lag")
 ALGO_NAMES = {"espo": "ESPO", "pcrpo": "PCRPO", "crpo": "CRPO", "pcpo": "PCPO", "cup": "CUP",
               "trpo_lag": "TRPO-Lagrangian", "ppo_lag": "PPO-Lagrangian"}
@@ -446,7 +448,7 @@ def _algo_stats(algo: str, members: list[RunData]) -> dict[str, Any]:
     """One algorithm's per-seed numbers on one task (lists in seed order)."""
     sums = [summary(r) for r in members]
     counts = {m: [s["mode_counts"].get(m, 0) for s in sums]
-              for m in ("reward", "soft", "cost", "lagrangian")}
+              for m in STEP_MODES}
     soft_conflicts = [sum(1 for row in r.rows
                           if row.get("ESPO/SoftRegion") and row.get("ESPO/Conflict"))
                       for r in members]
@@ -982,7 +984,7 @@ def _finals_section(t: dict[str, Any]) -> list[str]:
             table(FINALS_HEADER, rows)]
 
 
-MIX_HEADER = ["algo", "reward", "soft", "cost", "lagrangian", "soft+conflict", "top-ups",
+MIX_HEADER = ["algo", *STEP_MODES, "soft+conflict", "top-ups",
               "episodes finished / update", "updates with no finished episode",
               "cost steps decided on the last-100 window"]
 
@@ -1000,7 +1002,7 @@ def _mix_section(A: dict[str, Any]) -> list[str]:
     for algo, a in A.items():
         mc = a["mode_counts"]
         rows.append([algo] + [fmt(ms(mc[m])[0], ".1f") for m in
-                              ("reward", "soft", "cost", "lagrangian")]
+                              STEP_MODES]
                     + [fmt(ms(a["soft_and_conflict"])[0], ".1f"),
                        fmt(ms(a["top_ups"])[0], ".1f"),
                        fmt(ms(a["episodes_per_update"])[0], ".1f"),
