@@ -98,8 +98,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         SafeVectorEnv(cfg.task, 1, env_module=cfg.env_module, model=cfg.model).close()
     # torch (5 s to import on a loaded 2-core machine): only once every check has passed,
     # so a refused command answers at once.
-    from espo_ros.run.inprocess import train_inprocess
-    from espo_ros.run.launcher import train_ros
+    from espo_ros.run.inprocess import train_inprocess  # torch: after the checks
+    from espo_ros.run.launcher import train_ros  # torch via the run folder: idem
 
     if args.inprocess:
         return train_inprocess(cfg, out=args.out, resume=args.resume, record=not args.no_record)

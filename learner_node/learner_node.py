@@ -170,7 +170,7 @@ class LearnerNode(Node):
 
     def publish_policy(self, trainer: Trainer) -> None:
         from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT  # torch: see train_with
-        from espo_ros.algo.state import policy_payload
+        from espo_ros.algo.state import policy_payload  # torch: idem
 
         payload = policy_payload(trainer)  # safetensors of policy + normaliser, never pickle
         self.policy_pub.publish(to_msg(PolicyCheckpoint, policy_fields(
@@ -236,8 +236,8 @@ def run(node: LearnerNode) -> int:
 def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int:
     # torch (seconds to import on a loaded machine) only now: a node refusing a parameter or
     # finding no sim answers without it.
-    from espo_ros.algo.trainer import Trainer
-    from espo_ros.run.session import run_training
+    from espo_ros.algo.trainer import Trainer  # torch: see above
+    from espo_ros.run.session import run_training  # torch: idem
 
     log = node.get_logger()
     run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
