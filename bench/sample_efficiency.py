@@ -332,7 +332,8 @@ def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
                 state = run_state(runs_dir, name, args.epochs)
                 done = _progress_rows(runs_dir / name) if state != "missing" else []
                 n = len(done)
-                spent = float(done[-1]["Time/Total"]) if done else 0.0
+                # Summed per update: a resumed run's Time/Total restarts in its new part.
+                spent = sum(float(r["Time/Epoch"]) for r in done)
                 per = float(np.mean([float(r["Time/Epoch"]) for r in done])) if done \
                     else math.nan
                 eta = 0.0 if state == "complete" else (args.epochs - n) * per
@@ -371,10 +372,13 @@ def _run_jobs(jobs: list[Job], n_parallel: int) -> list[str]:
 
 def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
     runs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [job for task in args.tasks for algo in args.algos for seed in args.seeds
+    # Seed by seed, so that a campaign stopped part-way has every algorithm on its first
+    # seeds rather than every seed of its first algorithms; within a seed the longest first
+    # (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
+    jobs = [job for seed in args.seeds
+            for task in args.tasks
+            for algo in sorted(args.algos, key=lambda a: 0 if a == "ppo_lag" else 1)
             if (job := _job(args, runs_dir, task, algo, seed)) is not None]
-    # Longest first (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
-    jobs.sort(key=lambda j: (0 if "-ppo_lag-" in j[0] else 1))
     if not jobs:
         return
     failures = _run_jobs(jobs, args.jobs)
@@ -409,16 +413,23 @@ def fresh_final(run: RunData, key: str, keep: np.ndarray | None = None) -> float
     return float(values[-max(2, math.ceil(0.1 * values.size)):].mean())
 
 
-def samples_to_target(run: RunData, target: float, limit: float) -> int | None:
-    """TotalEnvSteps at the first fresh update at which the mean of the last SMOOTH fresh
-    updates' EpRet is >= target and of their EpCost <= limit; None when never."""
+def target_hit(run: RunData, target: float, limit: float) -> tuple[int, float] | None:
+    """(TotalEnvSteps, Time/Total) at the first fresh update at which the mean of the last
+    SMOOTH fresh updates' EpRet is >= target and of their EpCost <= limit; None when never."""
     mask = fresh(run)
     ret = trailing_mean(run.column("Metrics/EpRet")[mask], SMOOTH)
     cost = trailing_mean(run.column("Metrics/EpCost")[mask], SMOOTH)
-    steps = run.column("TotalEnvSteps")[mask]
     ok = np.isfinite(ret) & np.isfinite(cost) & (ret >= target) & (cost <= limit)
     idx = np.flatnonzero(ok)
-    return int(steps[idx[0]]) if idx.size else None
+    if not idx.size:
+        return None
+    return (int(run.column("TotalEnvSteps")[mask][idx[0]]),
+            float(run.column("Time/Total")[mask][idx[0]]))
+
+
+def samples_to_target(run: RunData, target: float, limit: float) -> int | None:
+    hit = target_hit(run, target, limit)
+    return None if hit is None else hit[0]
 
 
 def first_finite(values: np.ndarray) -> float:
@@ -505,8 +516,11 @@ def _add_samples_to_target(per_algo: dict[str, Any], algos: dict[str, list[RunDa
         key = f"{frac:g}"
         targets[key] = {"fraction": frac, "target_ep_ret": target}
         for algo, members in algos.items():
-            hits = [samples_to_target(r, target, limit) for r in members]
-            per_algo[algo].setdefault("samples_to_target", {})[key] = hits
+            hits = [target_hit(r, target, limit) for r in members]
+            per_algo[algo].setdefault("samples_to_target", {})[key] = [
+                None if h is None else h[0] for h in hits]
+            per_algo[algo].setdefault("time_to_target_s", {})[key] = [
+                None if h is None else h[1] for h in hits]
     return targets
 
 
@@ -523,9 +537,11 @@ def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
     targets = _add_samples_to_target(per_algo, algos, limit, initial, best)
     rebuttal = PAPER_TARGETS.get(next(iter(algos.values()))[0].task)
     for algo, members in algos.items():
-        per_algo[algo]["samples_to_rebuttal_target"] = (
-            [samples_to_target(r, rebuttal["target"], limit) for r in members] if rebuttal
-            else [])
+        hits = [target_hit(r, rebuttal["target"], limit) for r in members] if rebuttal else []
+        per_algo[algo]["samples_to_rebuttal_target"] = [None if h is None else h[0]
+                                                        for h in hits]
+        per_algo[algo]["time_to_rebuttal_target_s"] = [None if h is None else h[1]
+                                                       for h in hits]
     n_updates = sum(len(r.rows) for m in algos.values() for r in m)
     n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
     envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
@@ -689,6 +705,15 @@ def fmt(v: float | None, spec: str = ".1f") -> str:
 def pm(values: list[float], spec: str = ".1f") -> str:
     m, s = ms(values)
     return f"{fmt(m, spec)} ± {fmt(s, spec)}" if math.isfinite(m) else "n/a"
+
+
+def _minutes(seconds: list[float | None]) -> str:
+    """Mean ± std in minutes over the seeds that reached a target; '-' when none did."""
+    got = [v for v in seconds if v is not None]
+    if not got:
+        return "-"
+    m, s = ms(got)
+    return f"{m / 60:.1f} ± {s / 60:.1f}"
 
 
 def kilo(v: float) -> str:
@@ -914,14 +939,16 @@ def _rebuttal_section(task: str, t: dict[str, Any]) -> list[str]:
         paper = (_paper_samples(rebuttal["samples"][algo]) if algo in rebuttal["samples"]
                  else "not in the rebuttal")
         rows.append([algo, f"{kilo(m)} ± {kilo(s)}" if got else
-                     f"not reached in {budget / 1e6:.2f}M", f"{len(got)}/{len(hits)}", paper])
+                     f"not reached in {budget / 1e6:.2f}M",
+                     _minutes(a["time_to_rebuttal_target_s"]), f"{len(got)}/{len(hits)}",
+                     paper])
     text = (f"The rebuttal's Table 1 counts the samples until EpRet reaches {target:g} with "
             f"EpCost within b = {t['cost_limit']:g}. Here a run reaches it at the first fresh "
             f"update where the mean EpRet of its last {SMOOTH} fresh updates is >= {target:g} "
             "and their mean EpCost is <= b (the same test as the table below).\n")
     return [f"### Samples to EpRet {target:g} within the limit (the rebuttal's Table 1)\n",
             text, table(["algo", "samples (mean ± std over the seeds that reached it)",
-                         "reached", "rebuttal"], rows)]
+                         "training wall time to it [min]", "reached", "rebuttal"], rows)]
 
 
 def _targets_section(t: dict[str, Any]) -> list[str]:
@@ -935,11 +962,13 @@ def _targets_section(t: dict[str, Any]) -> list[str]:
         f"Only fresh updates (that finished at least one episode) are tested: a run "
         f"reaches the target at the first fresh update where the mean EpRet of its last "
         f"{SMOOTH} fresh updates is >= the target and their mean EpCost is <= b; the "
-        f"number is TotalEnvSteps at that update. Mean ± std over the seeds that reached "
-        f"it; 'reached' counts them.\n")
+        f"number is TotalEnvSteps at that update, and the wall time is the trainer's "
+        f"Time/Total there. Mean ± std over the seeds that reached it; 'reached' counts "
+        f"them.\n")
     header = ["algo"]
     for key, tg in t["targets"].items():
-        header += [f"f={key} (EpRet >= {tg['target_ep_ret']:.2f}): samples", "reached"]
+        header += [f"f={key} (EpRet >= {tg['target_ep_ret']:.2f}): samples",
+                   "wall time [min]", "reached"]
     rows = []
     for algo, a in t["algos"].items():
         row = [algo]
@@ -948,7 +977,7 @@ def _targets_section(t: dict[str, Any]) -> list[str]:
             got = [h for h in hits if h is not None]
             m, s = ms(got)
             row += [f"{kilo(m)} ± {kilo(s)}" if got else "not reached",
-                    f"{len(got)}/{len(hits)}"]
+                    _minutes(a["time_to_target_s"][key]), f"{len(got)}/{len(hits)}"]
         rows.append(row)
     return ["### Samples to reach a reward target with EpCost within the limit\n", text,
             table(header, rows)]
@@ -989,6 +1018,12 @@ MIX_HEADER = ["algo", *STEP_MODES, "soft+conflict", "top-ups",
               "cost steps decided on the last-100 window"]
 
 
+def _share(counts: list[float], updates: float) -> str:
+    """Mean count over seeds and its share of the mean number of updates."""
+    m = ms(counts)[0]
+    return f"{fmt(m, '.1f')} ({fmt(m / updates * 100 if updates else math.nan, '.0f')}%)"
+
+
 def _mix_section(A: dict[str, Any]) -> list[str]:
     """How many updates of each mode (the paper's Table 3)."""
     text = (f"Paper: {PAPER_MIX}. reward/soft/cost/lagrangian = the mode of the "
@@ -1001,14 +1036,14 @@ def _mix_section(A: dict[str, Any]) -> list[str]:
     rows = []
     for algo, a in A.items():
         mc = a["mode_counts"]
-        rows.append([algo] + [fmt(ms(mc[m])[0], ".1f") for m in
-                              STEP_MODES]
-                    + [fmt(ms(a["soft_and_conflict"])[0], ".1f"),
-                       fmt(ms(a["top_ups"])[0], ".1f"),
+        n = ms(a["epochs_done"])[0]
+        rows.append([algo] + [_share(mc[m], n) for m in STEP_MODES]
+                    + [_share(a["soft_and_conflict"], n), _share(a["top_ups"], n),
                        fmt(ms(a["episodes_per_update"])[0], ".1f"),
                        fmt(ms(a["updates_without_finished_episode"])[0], ".1f"),
                        fmt(ms(a["cost_steps_on_stale_window"])[0], ".1f")])
-    return ["### Update mix (paper Table 3; mean over seeds of the number of updates)\n", text,
+    return ["### Update mix (paper Table 3; mean over seeds of the number of updates, and "
+            "its share of the run's updates)\n", text,
             table(MIX_HEADER, rows)]
 
 

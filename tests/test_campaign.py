@@ -71,3 +71,35 @@ def test_a_killed_campaign_continues_and_reports_as_one_that_never_stopped(tmp_p
     # Complete now: a second --continue trains nothing.
     again = bench(cut, "--continue", "--status")
     assert "| complete |" in next(x for x in again.stdout.splitlines() if NAME in x)
+
+
+def _bench_module():
+    # The benchmark is a script, not a package module: load it by path.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sample_efficiency", BENCH[1])
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_reward_target_is_hit_at_the_first_fresh_update_whose_trailing_means_pass():
+    from espo_ros.record.report_data import RunData
+
+    se = _bench_module()
+    # EpRet rises by 1 per update, EpCost falls; update 4 finishes no episode (its values
+    # repeat an old window and must not count), so the 3-update means run over 1,2,3 then
+    # 2,3,5 ...; each Time/Total is 10 s per update plus an offset a resumed part keeps.
+    rows = []
+    for i in range(8):
+        rows.append({"Metrics/EpRet": float(i) if i != 4 else 100.0,
+                     "Metrics/EpCost": 30.0 - 4 * i if i != 4 else 0.0,
+                     "Metrics/EpisodesFinished": 0 if i == 4 else 2,
+                     "TotalEnvSteps": 1000 * (i + 1), "Time/Total": 100.0 + 10 * i})
+    run = RunData(path=Path("x.mcap"), meta={"cost_limit": "20"}, rows=rows)
+    # Fresh updates 0,1,2,3,5,6,7; trailing means of EpRet: 0, .5, 1, 2, 3.33, 4.67, 6;
+    # of EpCost: 30, 28, 26, 22, 16.7, 11.3, 6.
+    assert se.target_hit(run, 3.0, 20.0) == (6000, 150.0)
+    assert se.target_hit(run, 3.0, 15.0) == (7000, 160.0)  # the cost gate holds it back
+    assert se.target_hit(run, 6.5, 20.0) is None
+    assert se.samples_to_target(run, 3.0, 20.0) == 6000
