@@ -591,8 +591,10 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
               "trpo_lag": "tab:purple", "ppo_lag": "tab:orange", "pcpo": "tab:brown",
               "cup": "tab:cyan"}
     for i, (algo, members) in enumerate(algos.items()):
-        color = colors.get(algo, f"C{i}")
+        # A --variant (not an algorithm's name): its own colour, dashed.
+        color = colors.get(algo, ("tab:pink", "tab:olive", "tab:gray")[i % 3])
         lw = 2.2 if algo == "espo" else 1.4
+        ls = "-" if algo in colors else "--"
         for ax, key, x_key, x_scale in (
                 (ax_ret, "Metrics/EpRet", "TotalEnvSteps", 1.0),
                 (ax_cost, "Metrics/EpCost", "TotalEnvSteps", 1.0),
@@ -603,12 +605,13 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
                 continue
             xs, mean, std = band
             ax.fill_between(xs / x_scale, mean - std, mean + std, color=color, alpha=0.15, lw=0)
-            ax.plot(xs / x_scale, mean, color=color, lw=lw, label=f"{algo} (n={len(members)})")
+            ax.plot(xs / x_scale, mean, color=color, lw=lw, ls=ls,
+                    label=f"{algo} (n={len(members)})")
         epochs = [r.column("Train/Epoch") + 1 for r in members]
         steps = [r.column("TotalEnvSteps") for r in members]
         n = min(e.size for e in epochs)
         ys = np.vstack([s[:n] for s in steps])
-        ax_samp.plot(epochs[0][:n], ys.mean(axis=0), color=color, lw=lw, label=algo)
+        ax_samp.plot(epochs[0][:n], ys.mean(axis=0), color=color, lw=lw, ls=ls, label=algo)
         ax_samp.fill_between(epochs[0][:n], ys.min(axis=0), ys.max(axis=0), color=color,
                              alpha=0.15, lw=0)
     for ax in (ax_cost, ax_cost_t):
@@ -1165,7 +1168,8 @@ def _unfinished_section(unfinished: list[dict[str, Any]]) -> list[str]:
 
 def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
                  wall_total_s: float | None, load_note: str = "",
-                 unfinished: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+                 unfinished: list[dict[str, Any]] | None = None,
+                 variants: list[str] | None = None) -> dict[str, Any]:
     """OUT/README.md and OUT/results.json from the runs; returns the analysis by task."""
     res = analyse(runs)
     now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
@@ -1173,6 +1177,10 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
     epochs = int(runs[0].meta.get("epochs", "0") or 0)
     steps = int(runs[0].meta.get("steps_per_epoch", "0") or 0)
     md = _intro_section(runs, res, command, run_command, wall_total_s, now, machine)
+    if variants:
+        md[-1] = md[-1].rstrip("\n")
+        md += [f"- Variant: {v}" for v in variants]
+        md[-1] += "\n"
     md += _headline_section(res)
     md += _scaling_section(res, epochs, steps)
     for task, t in res.items():
@@ -1186,7 +1194,8 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
             "stale_share_max": STALE_SHARE_MAX, "paper_targets": PAPER_TARGETS,
             "target_fractions": list(TARGET_FRACTIONS),
             "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
-            "wall_total_s": wall_total_s, "unfinished": unfinished or []}
+            "wall_total_s": wall_total_s, "unfinished": unfinished or [],
+            "variants": variants or []}
     (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     return res
 
@@ -1313,6 +1322,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="per run: updates and steps done, training time, ETA; then exit")
     p.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the .mcap files in OUT/runs")
+    p.add_argument("--variant", action="append", default=[], metavar="LABEL=DIR",
+                   help="report beside these runs the complete runs of one algorithm from "
+                        "another campaign's OUT (e.g. a --set ablation), as algorithm LABEL "
+                        "(repeatable; the same tasks, seeds and budget)")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: 1 seed, 4 epochs of X=400 (override with the options)")
     args = p.parse_args(argv)
@@ -1331,6 +1344,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--num-envs wants TASK=N with N >= 1, got {item!r}")
         envs[task.strip()] = int(n)
     args.num_envs = envs
+    variants = []
+    for item in args.variant:
+        label, sep, folder = item.partition("=")
+        label = label.strip()
+        if not sep or not label or label in ALGO_ORDER or not Path(folder).is_dir():
+            p.error(f"--variant wants LABEL=DIR with a LABEL that is no algorithm's name and "
+                    f"an existing campaign folder DIR, got {item!r}")
+        variants.append((label, Path(folder)))
+    args.variant = variants
     return args
 
 
@@ -1400,6 +1422,35 @@ def _unfinished_folders(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
     return found
 
 
+def _campaign_settings(run: RunData) -> list[str]:
+    """The run's --set items beyond those every benchmark run gets (train_command's own)."""
+    words = shlex.split(run.meta.get("command_line", ""))
+    items = [b for a, b in zip(words, words[1:]) if a == "--set"]
+    return [i for i in items if i.partition("=")[0] not in ("safety_start_epoch",
+                                                           "checkpoint_every")]
+
+
+def variant_runs(args: argparse.Namespace, label: str, folder: Path
+                 ) -> tuple[list[RunData], str]:
+    """The complete runs under FOLDER/runs of one algorithm, relabelled LABEL, and what their
+    settings change against the preset (their --set options)."""
+    runs_dir = folder.resolve() / "runs"
+    found = sorted({algo for algo in ALGO_ORDER for task in args.tasks for seed in args.seeds
+                    if run_state(runs_dir, run_name(task, algo, seed, args.num_envs[task]),
+                                 args.epochs) == "complete"})
+    if len(found) != 1:
+        raise SystemExit(f"--variant {label}={folder}: wanted the complete runs of one "
+                         f"algorithm for these tasks, seeds and budget, found "
+                         f"{', '.join(found) or 'none'}")
+    sub = argparse.Namespace(**{**vars(args), "algos": found})
+    runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p)
+            for p in _complete_records(sub, runs_dir)]
+    settings = sorted({item for r in runs for item in _campaign_settings(r)})
+    for r in runs:
+        r.meta["algo"] = label
+    return runs, f"{label} = {found[0]} with {', '.join(settings) or 'no --set'} ({folder})"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     out: Path = args.out.resolve()
@@ -1415,6 +1466,11 @@ def main(argv: list[str] | None = None) -> int:
     paths = _complete_records(args, out / "runs")
     say(f"report: loading {len(paths)} MCAP record(s)")
     runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p) for p in paths]
+    variant_notes = []
+    for label, folder in args.variant:
+        extra, note = variant_runs(args, label, folder)
+        runs += extra
+        variant_notes.append(note)
     unfinished = [unfinished_run(load_run_parts(d)[0], args.epochs)
                   for d in _unfinished_folders(args, out / "runs")]
     if not runs:
@@ -1425,7 +1481,8 @@ def main(argv: list[str] | None = None) -> int:
             *_unfinished_section(unfinished)]))
         say(f"report: wrote {out / 'README.md'} (unfinished runs only)")
         return 0
-    res = write_report(out, runs, command, run_command, wall, load_note, unfinished)
+    res = write_report(out, runs, command, run_command, wall, load_note, unfinished,
+                       variant_notes)
     plot_tasks(out, runs, res)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
         f"{', '.join(f'{t}.png' for t in res)}")

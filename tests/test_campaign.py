@@ -68,6 +68,15 @@ def test_a_killed_campaign_continues_and_reports_as_one_that_never_stopped(tmp_p
                  ["SafetyHopperVelocity-v1"]["algos"]["pcrpo"] for d in (cut, whole))
     for key in PER_ALGO:
         assert got[key] == want[key], key
+    # Another campaign's runs of one algorithm, reported beside these under a label.
+    both = bench(cut, "--report-only", "--variant", f"pcrpo_again={whole}")
+    assert both.returncode == 0, both.stdout + both.stderr
+    report = json.loads((cut / "results.json").read_text())
+    algos = report["tasks"]["SafetyHopperVelocity-v1"]["algos"]
+    assert algos["pcrpo_again"]["final_ep_ret"] == algos["pcrpo"]["final_ep_ret"]
+    assert report["variants"] == [f"pcrpo_again = pcrpo with no --set ({whole})"]
+    wrong = bench(cut, "--report-only", "--variant", f"pcrpo={whole}")
+    assert wrong.returncode == 2 and "LABEL that is no algorithm's name" in wrong.stderr
     # Complete now: a second --continue trains nothing.
     again = bench(cut, "--continue", "--status")
     assert "| complete |" in next(x for x in again.stdout.splitlines() if NAME in x)
