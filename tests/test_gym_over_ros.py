@@ -177,6 +177,7 @@ def test_sb3_ppo_trains_on_a_sim_node(sims) -> None:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecMonitor
 
     class Costs(BaseCallback):
@@ -195,6 +196,8 @@ def test_sb3_ppo_trains_on_a_sim_node(sims) -> None:
     try:
         model = PPO("MlpPolicy", vec, n_steps=256, batch_size=256, n_epochs=1, seed=3,
                     policy_kwargs={"net_arch": [32, 32]}, device="cpu", verbose=0)
+        # Its own logger, writing nowhere: SB3's default makes a folder /tmp/SB3-<time>.
+        model.set_logger(Logger(folder=None, output_formats=[]))
         before = [p.detach().clone() for p in model.policy.parameters()]
         costs = Costs()
         model.learn(total_timesteps=2048, callback=costs)
