@@ -774,6 +774,12 @@ HEADLINE_HEADER = [
     "ESPO wall-time saving vs trust-region baselines (paper: 21-38%)"]
 
 
+def baselines(A: dict[str, Any]) -> list[str]:
+    """The baseline algorithms among A's: not ESPO, and not a --variant (an ESPO ablation
+    is no baseline to save samples against)."""
+    return [a for a in A if a != "espo" and a in ALGO_ORDER]
+
+
 def _paper_samples(samples: float | None) -> str:
     return PAPER_TARGETS_BEYOND if samples is None else f"{samples / 1e6:.1f}M"
 
@@ -796,7 +802,7 @@ def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
     A = t["algos"]
     if "espo" not in A:
         return None
-    base = [a for a in A if a != "espo"]
+    base = baselines(A)
     es = ms(A["espo"]["total_env_steps"])[0]
     bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0] if base else math.nan
     trpo_like = [a for a in TRUST_REGION if a in A]
@@ -820,7 +826,7 @@ def _headline_row(task: str, t: dict[str, Any]) -> list[str] | None:
         f"({src})",
         f"{fmt(ms(A['espo']['mode_counts']['soft'])[0])} "
         f"({fmt(ms(A['espo']['top_ups'])[0])})",
-        f"{fmt((bt - et) / bt * 100)}%"]
+        f"{fmt((bt - et) / bt * 100)}%" if trpo_like else "no trust-region baseline run"]
 
 
 def _headline_section(res: dict[str, Any]) -> list[str]:
@@ -1206,7 +1212,7 @@ def _espo_observations(task: str, t: dict[str, Any]) -> list[str]:
     A = t["algos"]
     e = A["espo"]
     lines = []
-    base = [a for a in A if a != "espo"]
+    base = baselines(A)
     if base:
         es = ms(e["total_env_steps"])[0]
         bs = ms([v for a in base for v in A[a]["total_env_steps"]])[0]
