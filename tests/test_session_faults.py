@@ -326,13 +326,15 @@ def test_sim_that_dies_mid_run_ends_it_within_the_step_timeout(procs, tmp_path) 
                   "-p", "epochs:=50")
     run.wait_for("epoch    1/50", timeout=120)
     the_sim.popen.send_signal(signal.SIGKILL)
-    killed = time.monotonic()
     assert run.wait(timeout=60) == 3, run.output
-    assert time.monotonic() - killed < 3.0 + 10.0  # the step timeout, then shutdown
-    # Re-sent every resend_after (0.5 s) up to the timeout, then a verdict that names death;
-    # DDS keeps a SIGKILLed node listed for its lease, so within 3 s it may still be listed.
+    # The 3 s timeout, not the default 10 s, and no wall-clock bound (a loaded machine's
+    # shutdown took 11 s once): the step re-sent every resend_after (0.5 s) until 3 s had
+    # passed is at most 3 / 0.5 + 1 sends (a slow machine sends fewer, never more), then a
+    # verdict that names death; DDS keeps a SIGKILLed node listed for its lease, so within
+    # 3 s it may still be listed.
+    assert "within the step timeout of 3 s" in run.output, run.output
     match = re.search(r"/t_dies gave no valid answer for step \d+ to (\d+) sends "
                       r"\(its node (has left the ROS graph|is still listed .*: it died)",
                       run.output)
-    assert match and int(match.group(1)) >= 3, run.output
+    assert match and 3 <= int(match.group(1)) <= 3 / 0.5 + 1, run.output
     assert "Traceback" not in run.output
