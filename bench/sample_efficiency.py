@@ -507,6 +507,12 @@ def _add_finals_at_budget(per_algo: dict[str, Any], algos: dict[str, list[RunDat
         per_algo[algo]["ep_cost_at_espo_budget"] = at_cost
 
 
+def _split_hits(hits: list[tuple[int, float] | None]) -> tuple[list, list]:
+    """Per run (samples, seconds) to a target -> the samples and the seconds, None for a miss."""
+    return ([None if h is None else h[0] for h in hits],
+            [None if h is None else h[1] for h in hits])
+
+
 def _add_samples_to_target(per_algo: dict[str, Any], algos: dict[str, list[RunData]],
                            limit: float, initial: float, best: float) -> dict[str, Any]:
     """Each run's samples to every target of TARGET_FRACTIONS; returns the targets."""
@@ -516,11 +522,9 @@ def _add_samples_to_target(per_algo: dict[str, Any], algos: dict[str, list[RunDa
         key = f"{frac:g}"
         targets[key] = {"fraction": frac, "target_ep_ret": target}
         for algo, members in algos.items():
-            hits = [target_hit(r, target, limit) for r in members]
-            per_algo[algo].setdefault("samples_to_target", {})[key] = [
-                None if h is None else h[0] for h in hits]
-            per_algo[algo].setdefault("time_to_target_s", {})[key] = [
-                None if h is None else h[1] for h in hits]
+            samples, seconds = _split_hits([target_hit(r, target, limit) for r in members])
+            per_algo[algo].setdefault("samples_to_target", {})[key] = samples
+            per_algo[algo].setdefault("time_to_target_s", {})[key] = seconds
     return targets
 
 
@@ -537,11 +541,10 @@ def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
     targets = _add_samples_to_target(per_algo, algos, limit, initial, best)
     rebuttal = PAPER_TARGETS.get(next(iter(algos.values()))[0].task)
     for algo, members in algos.items():
-        hits = [target_hit(r, rebuttal["target"], limit) for r in members] if rebuttal else []
-        per_algo[algo]["samples_to_rebuttal_target"] = [None if h is None else h[0]
-                                                        for h in hits]
-        per_algo[algo]["time_to_rebuttal_target_s"] = [None if h is None else h[1]
-                                                       for h in hits]
+        samples, seconds = _split_hits(
+            [target_hit(r, rebuttal["target"], limit) for r in members] if rebuttal else [])
+        per_algo[algo]["samples_to_rebuttal_target"] = samples
+        per_algo[algo]["time_to_rebuttal_target_s"] = seconds
     n_updates = sum(len(r.rows) for m in algos.values() for r in m)
     n_stale = sum(v for a in per_algo.values() for v in a["updates_without_finished_episode"])
     envs = sorted({int(r.meta.get("num_envs", 0) or 0) for m in algos.values() for r in m})
