@@ -256,10 +256,10 @@ def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int
                  progress_line=log.info)
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
     rejected = sum(env.rejected.values())
-    if rejected or env.resent:
+    if rejected or env.resent or env.resent_resets:
         log.warn(f"answers rejected: {rejected} ({env.rejection_summary() or 'none'}); "
-                 f"commands sent again: {env.resent}; answers to earlier steps dropped: "
-                 f"{env.earlier}")
+                 f"commands sent again: {env.resent}; resets sent again: "
+                 f"{env.resent_resets}; answers to earlier steps dropped: {env.earlier}")
     return 0
 
 

@@ -103,15 +103,22 @@ class Proc:
                 self.popen.wait(timeout=5)
 
 
-def call_service(client, request, timeout: float = 30.0, what: str | None = None):
+def call_service(client, request, timeout: float = 30.0, what: str | None = None,
+                 resend_after: float | None = None):
     """One call of an rclpy client spun elsewhere (the ros_node fixture): the service must
-    appear and answer within ``timeout``, else the test fails naming it."""
+    appear and answer within ``timeout``, else the test fails naming it. With
+    ``resend_after`` (only for a request that is safe to repeat, as a reset is), an answer
+    not back by then is asked for again, as the learner does: a service answer sent before
+    the server matched this client's reply reader is lost on a loaded machine."""
     what = what or client.srv_name
     assert client.wait_for_service(timeout_sec=timeout), f"{what}: no service in {timeout} s"
-    future = client.call_async(request)
+    future, sent = client.call_async(request), time.monotonic()
     deadline = time.monotonic() + timeout
     while not future.done():
         assert time.monotonic() < deadline, f"{what} did not answer"
+        if resend_after is not None and time.monotonic() - sent > resend_after:
+            client.remove_pending_request(future)
+            future, sent = client.call_async(request), time.monotonic()
         time.sleep(0.005)
     return future.result()
 

@@ -55,7 +55,7 @@ class Probe:
     def reset(self, session: int, sizes: list[int], seed: int = 3):
         return call_service(self.reset_client, self.Reset.Request(
             seed=seed, session_id=session, learner_id="/test/probe", group_sizes=sizes),
-            20, "reset")
+            20, "reset", resend_after=1.0)
 
     def command(self, session: int, step: int, first: int, count: int,
                 actions: np.ndarray) -> None:

@@ -66,7 +66,8 @@ def call(node, ns: str, request, timeout: float = 5.0):
 
     client = node.create_client(Reset, f"{ns}/sim/reset")
     try:
-        return call_service(client, request, timeout, what=f"{ns}'s reset call")
+        return call_service(client, request, timeout, what=f"{ns}'s reset call",
+                            resend_after=1.0)
     finally:
         node.destroy_client(client)
 
@@ -189,3 +190,38 @@ def test_a_released_session_never_steps_or_resets_again(sims, ros_node, key) -> 
         steps(after, 1)
     finally:
         after.close()
+
+
+def test_a_lost_reset_answer_is_asked_for_again_and_the_run_goes_on(sims, ros_node) -> None:
+    """A service answer that the sim sent before it matched the learner's reply reader never
+    arrives (seen on a loaded CI machine). The learner asks again after 1 s; the sim resets
+    the same seed to the same state. The loss is made here by dropping the first answer on
+    arrival, the one part of this test that is not the real thing: DDS cannot lose one on
+    demand."""
+    env = remote(ros_node, OPEN)
+    real = env.links[0].reset_client
+
+    class FirstAnswerLost:
+        calls = 0
+
+        def call_async(self, request):
+            FirstAnswerLost.calls += 1
+            future = real.call_async(request)
+            if FirstAnswerLost.calls == 1:
+                real.remove_pending_request(future)  # the sim answers; the answer is dropped
+            return future
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    try:
+        env.links[0].reset_client = FirstAnswerLost()
+        obs = env.reset(7)
+        assert (FirstAnswerLost.calls, env.resent_resets) == (2, 1)
+        env.links[0].reset_client = real
+        assert np.array_equal(env.reset(7), obs)  # the repeated reset: the same state
+        assert env.resent_resets == 1
+        steps(env, 3)
+    finally:
+        env.links[0].reset_client = real
+        env.close()

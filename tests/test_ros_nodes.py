@@ -135,7 +135,8 @@ def call_reset(node, ns: str, seed: int, session: int):
 
     client = node.create_client(Reset, f"{ns}/sim/reset")
     return call_service(client, Reset.Request(seed=seed, session_id=session,
-                                              learner_id="/test/probe"), 20, "reset")
+                                              learner_id="/test/probe"), 20, "reset",
+                        resend_after=1.0)
 
 
 def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_path) -> None:

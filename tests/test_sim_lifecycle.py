@@ -76,7 +76,8 @@ class Managed:
         from espo_msgs.srv import Reset
 
         return call_service(self.reset_client, Reset.Request(seed=seed, session_id=12345,
-                                                     learner_id="/probe"))
+                                                     learner_id="/probe"),
+                            resend_after=1.0)
 
     def count(self, kind: str, topic: str) -> int:
         counter = (self.node.count_publishers if kind == "pub"

@@ -54,6 +54,9 @@ from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's
 )
 from espo_ros.ros.taker import SubscriptionTaker
 
+# A reset answer not back within this is taken as lost and asked for again.
+RESET_RESEND_S = 1.0
+
 
 class RemoteVectorEnv:
     """The envs of K sim nodes as one vector env (env order: sim by sim, by env offset)."""
@@ -70,6 +73,7 @@ class RemoteVectorEnv:
         self.rejected: Counter[str] = Counter()  # by reason, without the numbers in it
         self.earlier = 0  # answers to earlier steps: repeats of re-sent commands, or stale
         self.resent = 0
+        self.resent_resets = 0
         self.leased: set[str] = set()  # namespaces whose sim a reset leased to this session
         self.report_limit = RateLimit(per_second=10)
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -222,10 +226,21 @@ class RemoteVectorEnv:
         for link, sl in zip(self.links, self._slices):
             while True:
                 future = calls[id(link)]
+                sent = time.monotonic()
                 while not future.done():
                     if deadline.left() <= 0:
+                        link.reset_client.remove_pending_request(future)
                         raise SimTimeoutError(f"sim {link.namespace} did not answer reset "
                                               f"within {self.step_timeout:g} s")
+                    if time.monotonic() - sent > RESET_RESEND_S:
+                        # An answer sent before the sim matched this client's reply reader
+                        # is lost (the loaded-machine race of ROS 2 services); the sim
+                        # resets the same seed to the same state, so asking again is safe.
+                        link.reset_client.remove_pending_request(future)
+                        future = calls[id(link)] = link.reset_client.call_async(
+                            self._reset_request(seed, link))
+                        sent = time.monotonic()
+                        self.resent_resets += 1
                     time.sleep(0.001)
                 result = future.result()
                 if (result.success or not result.message.startswith(LEASED)
