@@ -145,6 +145,10 @@ def run_name(task: str, algo: str, seed: int, num_envs: int = DEFAULT_NUM_ENVS) 
     return f"{task}-{algo}-s{seed}{suffix}"
 
 
+# The settings train_command gives every run; a campaign's own --set items are the others.
+BENCH_SETTINGS = ("safety_start_epoch", "checkpoint_every")
+
+
 def train_command(task: str, algo: str, seed: int, epochs: int, steps: int,
                   run_dir: Path, num_envs: int = DEFAULT_NUM_ENVS,
                   settings: tuple[str, ...] = ()) -> list[str]:
@@ -1435,8 +1439,7 @@ def _campaign_settings(run: RunData) -> list[str]:
     """The run's --set items beyond those every benchmark run gets (train_command's own)."""
     words = shlex.split(run.meta.get("command_line", ""))
     items = [b for a, b in zip(words, words[1:]) if a == "--set"]
-    return [i for i in items if i.partition("=")[0] not in ("safety_start_epoch",
-                                                           "checkpoint_every")]
+    return [i for i in items if i.partition("=")[0] not in BENCH_SETTINGS]
 
 
 def variant_runs(args: argparse.Namespace, label: str, folder: Path
