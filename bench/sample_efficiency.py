@@ -625,6 +625,7 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
         ax.axhline(limit, color="black", ls="--", lw=1.2, label=f"cost limit b={limit:g}")
         ax.set_ylabel("EpCost")
         ax.set_yscale("symlog", linthresh=max(1.0, limit))
+        ax.set_ylim(bottom=0)  # a cost is >= 0; a mean - std band below it is clipped
     for ax in (ax_ret, ax_ret_t):
         ax.set_ylabel("EpRet")
     for ax in (ax_ret, ax_cost):
