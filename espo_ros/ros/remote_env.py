@@ -229,13 +229,11 @@ class RemoteVectorEnv:
                 sent = time.monotonic()
                 while not future.done():
                     if deadline.left() <= 0:
-                        link.reset_client.remove_pending_request(future)
                         raise SimTimeoutError(f"sim {link.namespace} did not answer reset "
                                               f"within {self.step_timeout:g} s")
                     if time.monotonic() - sent > RESET_RESEND_S:
-                        # An answer sent before the sim matched this client's reply reader
-                        # is lost (the loaded-machine race of ROS 2 services); the sim
-                        # resets the same seed to the same state, so asking again is safe.
+                        # An answer sent before the sim matched our reply reader is lost
+                        # (a loaded machine); a repeated reset gives the same state.
                         link.reset_client.remove_pending_request(future)
                         future = calls[id(link)] = link.reset_client.call_async(
                             self._reset_request(seed, link))
