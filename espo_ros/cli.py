@@ -96,13 +96,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_ros_options(args, cfg.num_envs)  # like every setting: before any file exists
     if cfg.env_module or cfg.model:  # your own env, built once: its problem before any file
         SafeVectorEnv(cfg.task, 1, env_module=cfg.env_module, model=cfg.model).close()
-    # torch (5 s to import on a loaded 2-core machine): only once every check has passed,
-    # so a refused command answers at once.
-    from espo_ros.run.inprocess import train_inprocess  # torch: after the checks
-    from espo_ros.run.launcher import train_ros  # torch via the run folder: idem
-
     if args.inprocess:
+        # torch (5 s to import on a loaded 2-core machine): only once every check has passed,
+        # so a refused command answers at once; the ROS launcher needs none (its learner does).
+        from espo_ros.run.inprocess import train_inprocess  # torch: after the checks
+
         return train_inprocess(cfg, out=args.out, resume=args.resume, record=not args.no_record)
+    from espo_ros.run.launcher import train_ros  # torch-free: its learner imports torch
+
     return train_ros(cfg, out=args.out, resume=args.resume, sim_nodes=args.sim_nodes or 1,
                      record=not args.no_record, step_timeout=args.step_timeout,
                      remote_sims=remote_sims(args) or None,

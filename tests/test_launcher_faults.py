@@ -196,7 +196,7 @@ def test_killed_learner_is_reported_as_128_plus_signal(train, tmp_path):
 def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs, tmp_path):
     ns = f"/t_sig{os.getpid()}"
     procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
-           "-p", "num_envs:=2"])
+           "-p", "num_envs:=2"]).wait_for("ready", timeout=60)  # within the 3 s below
     learner_args = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"sim_namespaces:=['{ns}']",
                     "-p", "num_envs:=2", "-p", "epochs:=50", "-p", "steps_per_epoch:=200",
                     "-p", "critic_iters:=1", "-p", f"run_dir:={tmp_path / 'run'}",

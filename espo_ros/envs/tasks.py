@@ -14,7 +14,6 @@ import gymnasium
 import numpy as np
 
 from espo_ros.envs.multi_objective import MO_TASKS, VelocityObjectives
-from espo_ros.envs.nav import make_nav_env
 
 EPISODE_STEPS = 1000
 
@@ -180,6 +179,9 @@ def make_safe_env(task: str, **overrides: Any) -> gymnasium.Env:
     if task in MO_TASKS:  # the task it builds on, with the reward vector in info["rewards"]
         return VelocityObjectives(make_safe_env(MO_TASKS[task][0], **overrides))
     if spec.family == "navigation":
+        # mujoco (0.4 s) only where an env is built: not in every process that reads TASKS
+        from espo_ros.envs.nav import make_nav_env
+
         return make_nav_env(spec.base_env, **overrides)
     kwargs = dict(spec.base_kwargs)
     kwargs.update(overrides)
