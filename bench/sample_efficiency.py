@@ -10,7 +10,10 @@ processes at once.
 A run whose .mcap is already complete is skipped (an interrupted benchmark resumes; an
 unfinished .mcap is removed and its run restarted). The report is built only from the MCAP
 records (``espo_ros.record.report_data.load_run``): ``OUT/README.md``, ``OUT/results.json``
-and one PNG per task (``OUT/<task>.png``).
+and one PNG per task (``OUT/<task>.png``). Each finished run's update rows are also kept in
+``OUT/digests/NAME.json`` (bench/run_digest.py), committed with the report, so a machine
+without the records (they stay out of git) neither trains that run again nor reports
+without it.
 
 Scaling. The paper runs 500 epochs of X = 16000 (Safety-MuJoCo) or 20000 (velocity) samples.
 Here X and the number of epochs are smaller (defaults 2000 and 60), zeta+, zeta-, h+, h- and b
@@ -48,6 +51,8 @@ from safetensors import safe_open
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+from run_digest import digest_path, read_digest, write_digest  # noqa: E402  (bench/)
 
 from espo_ros.config import build_config, parse_set_options  # noqa: E402
 from espo_ros.record.bag import bag_file_name, bag_files  # noqa: E402
@@ -193,17 +198,28 @@ def checkpoint_epoch(run_dir: Path) -> int | None:
 
 def run_state(runs_dir: Path, name: str, epochs: int) -> str:
     """'missing', 'complete' (its newest record finished with all ``epochs`` updates),
+    'digest' (no record here, but a digest of a finished run: OUT/digests/NAME.json),
     'resumable' (unfinished, with a checkpoint to continue from) or 'partial'."""
     run_dir = runs_dir / name
     parts = bag_files(run_dir) if run_dir.is_dir() else []
     if not parts:
         state = mcap_state(record_path(runs_dir, name))  # an earlier benchmark's NAME.mcap
+        if state == "missing" and digest_path(runs_dir.parent, name).exists():
+            return "digest"
         if state == "complete" or not run_dir.is_dir():
             return state
     elif mcap_state(parts[-1]) == "complete" and _last_epoch(parts[-1]) == epochs - 1:
         return "complete"  # (a run stopped by a signal finishes its record early)
     done = checkpoint_epoch(run_dir)
     return "resumable" if done is not None and done < epochs else "partial"
+
+
+def load_digest(out: Path, name: str) -> tuple[RunData, dict[str, Any]]:
+    """The run NAME from OUT's digest, or exit with what is wrong with that file."""
+    try:
+        return read_digest(digest_path(out, name))
+    except ValueError as e:
+        raise SystemExit(f"{e}; remove it to train the run again") from None
 
 
 def _last_epoch(mcap: Path) -> int:
@@ -232,9 +248,12 @@ def run_one(cmd: list[str], run_dir: Path, mcap: Path, log: Path) -> tuple[int, 
 Job = tuple[str, list[str], Path, Path, Path]  # name, command, run folder, .mcap, log
 
 
-def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int) -> None:
-    """A complete record is reused only when it was trained with this budget and env count."""
-    meta = inspect_mcap(mcap).metadata.get("espo_run", {})
+def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int,
+                    meta: dict[str, str] | None = None) -> None:
+    """A complete record (or digest: ``meta``) is reused only when it was trained with this
+    budget and env count."""
+    if meta is None:
+        meta = inspect_mcap(mcap).metadata.get("espo_run", {})
     if (meta.get("epochs") != str(args.epochs)
             or meta.get("steps_per_epoch") != str(args.steps_per_epoch)
             or meta.get("num_envs") != str(n_envs)):
@@ -245,12 +264,17 @@ def _check_complete(mcap: Path, args: argparse.Namespace, n_envs: int) -> None:
             "--out or remove it")
 
 
-def _check_settings(run_dir: Path, args: argparse.Namespace) -> None:
-    """A run is reused or continued only when its settings are this campaign's --set ones."""
+def _check_settings(run_dir: Path, args: argparse.Namespace,
+                    cfg: dict[str, Any] | None = None) -> None:
+    """A run is reused or continued only when its settings (config.json, or a digest's
+    ``cfg``) are this campaign's --set ones."""
     cfg_path = run_dir / "config.json"
-    if not args.set or not cfg_path.exists():
+    if cfg is None:
+        if not cfg_path.exists():
+            return
+        cfg = json.loads(cfg_path.read_text())
+    if not args.set:
         return
-    cfg = json.loads(cfg_path.read_text())
     for key, value in parse_set_options(args.set).items():
         if cfg.get(key) != value:
             raise SystemExit(f"{run_dir} was trained with {key}={cfg.get(key)!r}, not "
@@ -277,6 +301,14 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
     name = run_name(task, algo, seed, n_envs)
     run_dir, mcap = runs_dir / name, record_path(runs_dir, name)
     state = run_state(runs_dir, name, args.epochs)
+    if state == "digest":
+        digest = digest_path(runs_dir.parent, name)
+        run, cfg = load_digest(runs_dir.parent, name)
+        _check_settings(digest, args, cfg)
+        _check_complete(digest, args, n_envs, run.meta)
+        say(f"skip {name}: its records are not here; {digest.relative_to(runs_dir.parent)} "
+            f"holds its {len(run.rows)} updates")
+        return None
     if state in ("complete", "resumable") and run_dir.is_dir():
         _check_settings(run_dir, args)
     if state == "complete":
@@ -334,18 +366,21 @@ def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
             for seed in args.seeds:
                 name = run_name(task, algo, seed, args.num_envs[task])
                 state = run_state(runs_dir, name, args.epochs)
-                done = _progress_rows(runs_dir / name) if state != "missing" else []
+                done = _progress_rows(runs_dir / name) if state not in ("missing", "digest") \
+                    else []
+                if state == "digest":
+                    done = load_digest(runs_dir.parent, name)[0].rows
                 n = len(done)
                 # Summed per update: a resumed run's Time/Total restarts in its new part.
                 spent = sum(float(r["Time/Epoch"]) for r in done)
                 per = float(np.mean([float(r["Time/Epoch"]) for r in done])) if done \
                     else math.nan
-                eta = 0.0 if state == "complete" else (args.epochs - n) * per
+                eta = 0.0 if state in ("complete", "digest") else (args.epochs - n) * per
                 left.append(eta)
                 rows.append([name, state, f"{n}/{args.epochs}",
                              f"{int(done[-1]['TotalEnvSteps']):,}" if done else "0",
                              f"{spent / 60:.1f} min", _age(runs_dir / name / "progress.csv"),
-                             "-" if state == "complete" else
+                             "-" if state in ("complete", "digest") else
                              (f"{eta / 60:.0f} min" if math.isfinite(eta) else "unknown")])
     say(table(header, rows).rstrip())
     known = [e for e in left if math.isfinite(e)]
@@ -1183,14 +1218,20 @@ def _unfinished_section(unfinished: list[dict[str, Any]]) -> list[str]:
 def write_report(out: Path, runs: list[RunData], command: str, run_command: str | None,
                  wall_total_s: float | None, load_note: str = "",
                  unfinished: list[dict[str, Any]] | None = None,
-                 variants: list[str] | None = None) -> dict[str, Any]:
-    """OUT/README.md and OUT/results.json from the runs; returns the analysis by task."""
+                 variants: list[str] | None = None,
+                 from_digests: list[str] | None = None) -> dict[str, Any]:
+    """OUT/README.md and OUT/results.json from the runs (``from_digests``: the names of those
+    read from digests); returns the analysis by task."""
     res = analyse(runs)
     now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
     machine = machine_info()
     epochs = int(runs[0].meta.get("epochs", "0") or 0)
     steps = int(runs[0].meta.get("steps_per_epoch", "0") or 0)
     md = _intro_section(runs, res, command, run_command, wall_total_s, now, machine)
+    if from_digests:
+        md.insert(2, f"Runs whose records were not on the machine that built this report were "
+                     f"read from their digests (`digests/NAME.json`: the records' update rows, "
+                     f"with each record's size and SHA-256): {', '.join(from_digests)}.\n")
     if variants:
         md[-1] = md[-1].rstrip("\n")
         md += [f"- Variant: {v}" for v in variants]
@@ -1209,7 +1250,7 @@ def write_report(out: Path, runs: list[RunData], command: str, run_command: str 
             "target_fractions": list(TARGET_FRACTIONS),
             "target_smoothing_updates": SMOOTH, "paper": PAPER, "tasks": res,
             "wall_total_s": wall_total_s, "unfinished": unfinished or [],
-            "variants": variants or []}
+            "variants": variants or [], "runs_from_digests": from_digests or []}
     (out / "results.json").write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     return res
 
@@ -1406,21 +1447,39 @@ def _stamped(out: Path) -> tuple[str | None, float | None, str]:
     return stamped.get("command"), stamped.get("wall_s"), stamped.get("load", "")
 
 
-def _complete_records(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
-    """The complete runs requested (run folders, or an earlier benchmark's NAME.mcap); the
-    others are reported and left out."""
-    paths = []
+def _load_record(runs_dir: Path, name: str) -> RunData:
+    """A complete run from its records, its digest written (or confirmed) beside the report."""
+    run_dir = runs_dir / name
+    if not bag_files(run_dir):  # an earlier benchmark's NAME.mcap
+        run = load_run(record_path(runs_dir, name))
+        write_digest(runs_dir.parent, run, [record_path(runs_dir, name)], {})
+        return run
+    run = load_run_parts(run_dir)[0]
+    cfg_path = run_dir / "config.json"
+    write_digest(runs_dir.parent, run, bag_files(run_dir),
+                 json.loads(cfg_path.read_text()) if cfg_path.exists() else {})
+    return run
+
+
+def load_complete_runs(args: argparse.Namespace, runs_dir: Path
+                       ) -> tuple[list[RunData], list[str]]:
+    """The complete runs requested, from their records or, where a finished run's records
+    are not on this machine, from its digest; and the names of the runs read from digests.
+    The others are reported and left out."""
+    runs, from_digests = [], []
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
                 name = run_name(task, algo, seed, args.num_envs[task])
                 state = run_state(runs_dir, name, args.epochs)
                 if state == "complete":
-                    run_dir = runs_dir / name
-                    paths.append(run_dir if bag_files(run_dir) else record_path(runs_dir, name))
+                    runs.append(_load_record(runs_dir, name))
+                elif state == "digest":
+                    runs.append(load_digest(runs_dir.parent, name)[0])
+                    from_digests.append(name)
                 else:
                     say(f"report: {name} is {state}; left out")
-    return paths
+    return runs, from_digests
 
 
 def _unfinished_folders(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
@@ -1444,24 +1503,24 @@ def _campaign_settings(run: RunData) -> list[str]:
 
 
 def variant_runs(args: argparse.Namespace, label: str, folder: Path
-                 ) -> tuple[list[RunData], str]:
-    """The complete runs under FOLDER/runs of one algorithm, relabelled LABEL, and what their
-    settings change against the preset (their --set options)."""
+                 ) -> tuple[list[RunData], str, list[str]]:
+    """The complete runs under FOLDER/runs of one algorithm, relabelled LABEL, what their
+    settings change against the preset (their --set options), and those read from digests."""
     runs_dir = folder.resolve() / "runs"
     found = sorted({algo for algo in ALGO_ORDER for task in args.tasks for seed in args.seeds
                     if run_state(runs_dir, run_name(task, algo, seed, args.num_envs[task]),
-                                 args.epochs) == "complete"})
+                                 args.epochs) in ("complete", "digest")})
     if len(found) != 1:
         raise SystemExit(f"--variant {label}={folder}: wanted the complete runs of one "
                          f"algorithm for these tasks, seeds and budget, found "
                          f"{', '.join(found) or 'none'}")
     sub = argparse.Namespace(**{**vars(args), "algos": found})
-    runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p)
-            for p in _complete_records(sub, runs_dir)]
+    runs, from_digests = load_complete_runs(sub, runs_dir)
     settings = sorted({item for r in runs for item in _campaign_settings(r)})
     for r in runs:
         r.meta["algo"] = label
-    return runs, f"{label} = {found[0]} with {', '.join(settings) or 'no --set'} ({folder})"
+    return (runs, f"{label} = {found[0]} with {', '.join(settings) or 'no --set'} ({folder})",
+            from_digests)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1476,14 +1535,15 @@ def main(argv: list[str] | None = None) -> int:
         run_command: str | None = command
     else:
         run_command, wall, load_note = _stamped(out)
-    paths = _complete_records(args, out / "runs")
-    say(f"report: loading {len(paths)} MCAP record(s)")
-    runs = [load_run_parts(p)[0] if p.is_dir() else load_run(p) for p in paths]
+    runs, from_digests = load_complete_runs(args, out / "runs")
+    say(f"report: {len(runs) - len(from_digests)} run(s) read from their MCAP records, "
+        f"{len(from_digests)} from their digests ({out / 'digests'})")
     variant_notes = []
     for label, folder in args.variant:
-        extra, note = variant_runs(args, label, folder)
+        extra, note, extra_digests = variant_runs(args, label, folder)
         runs += extra
         variant_notes.append(note)
+        from_digests += extra_digests
     unfinished = [unfinished_run(load_run_parts(d)[0], args.epochs)
                   for d in _unfinished_folders(args, out / "runs")]
     if not runs:
@@ -1495,7 +1555,7 @@ def main(argv: list[str] | None = None) -> int:
         say(f"report: wrote {out / 'README.md'} (unfinished runs only)")
         return 0
     res = write_report(out, runs, command, run_command, wall, load_note, unfinished,
-                       variant_notes)
+                       variant_notes, from_digests)
     plot_tasks(out, runs, res)
     say(f"report: wrote {out / 'README.md'}, {out / 'results.json'} and "
         f"{', '.join(f'{t}.png' for t in res)}")

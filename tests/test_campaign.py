@@ -3,8 +3,11 @@ reports what a campaign that never stopped reports."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -80,6 +83,69 @@ def test_a_killed_campaign_continues_and_reports_as_one_that_never_stopped(tmp_p
     # Complete now: a second --continue trains nothing.
     again = bench(cut, "--continue", "--status")
     assert "| complete |" in next(x for x in again.stdout.splitlines() if NAME in x)
+
+    # A fresh machine has no records (they stay out of git); the digest the reports wrote
+    # keeps the finished run in the campaign and in its report, figures unchanged.
+    digest = cut / "digests" / f"{NAME}.json"
+    assert json.loads(digest.read_text())["records"][1]["file"] == f"{NAME}_1.mcap"
+    shutil.rmtree(cut / "runs")
+    rebuilt = bench(cut, "--report-only")
+    assert rebuilt.returncode == 0, rebuilt.stdout + rebuilt.stderr
+    assert "0 run(s) read from their MCAP records, 1 from their digests" in rebuilt.stdout
+    again = json.loads((cut / "results.json").read_text())
+    assert again["runs_from_digests"] == [NAME]
+    got = again["tasks"]["SafetyHopperVelocity-v1"]["algos"]["pcrpo"]
+    for key in PER_ALGO:
+        assert got[key] == want[key], key
+    readme = (cut / "README.md").read_text()
+    assert "read from their digests (`digests/NAME.json`" in readme and f"): {NAME}." in readme
+    status = bench(cut, "--status")
+    assert "| digest |" in next(x for x in status.stdout.splitlines() if NAME in x)
+    resumed = bench(cut, "--continue")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert f"skip {NAME}: its records are not here; digests/{NAME}.json holds its 4 updates" \
+        in resumed.stdout and not (cut / "runs" / NAME).exists()
+    # Another budget does not take the digest for its own run.
+    other = bench(cut, "--epochs", "5")
+    assert other.returncode == 1 and "epochs=4" in other.stderr and "not 5/400/2" in other.stderr
+    # A digest that is not one: one line saying which file and what to do, no traceback.
+    digest.write_text('{"format": "espo_ros campaign run digest 1", "run": "x"')
+    broken = bench(cut, "--report-only")
+    assert broken.returncode == 1 and "Traceback" not in broken.stderr
+    assert f"{digest}: not a readable run digest" in broken.stderr
+    assert "remove it to train the run again" in broken.stderr
+
+
+def test_a_digest_gives_back_the_rows_it_was_written_from_types_and_non_finite_values_too(
+        tmp_path):
+    sys.path.insert(0, str(REPO / "bench"))
+    try:
+        from run_digest import read_digest, write_digest
+    finally:
+        sys.path.remove(str(REPO / "bench"))
+    from espo_ros.record.report_data import RunData
+
+    rows = [{"Train/Epoch": i, "Metrics/EpRet": v, "ESPO/ToppedUp": i == 1,
+             "ESPO/Mode": "soft", "ESPO/SampleTiming": "top_up", "Time/Total": 1.5 * i}
+            for i, v in enumerate([math.nan, math.inf, -math.inf, 2.0, -0.0])]
+    rows[3]["Train/LineSearchAccepted"] = False  # a key only some rows have
+    record = tmp_path / "rec.mcap"
+    record.write_bytes(b"part")
+    run = RunData(path=tmp_path / "runs" / "R" / "R_0.mcap", meta={"task": "T", "seed": "0"},
+                  rows=rows, stats_topic="/espo/learner/stats")
+    path = write_digest(tmp_path, run, [record], {"epochs": 5})
+    assert path == tmp_path / "digests" / "R.json"
+    json.loads(path.read_text(), parse_constant=pytest.fail)  # standard JSON: no NaN literal
+    back, cfg = read_digest(path)
+    assert [{k: repr(v) for k, v in r.items()} for r in back.rows] == \
+        [{k: repr(v) for k, v in r.items()} for r in rows]
+    assert (back.name, back.meta, back.stats_topic, cfg) == \
+        ("R", run.meta, run.stats_topic, {"epochs": 5})
+    assert json.loads(path.read_text())["records"] == [
+        {"file": "rec.mcap", "bytes": 4, "sha256": hashlib.sha256(b"part").hexdigest()}]
+    stamp = path.stat().st_mtime_ns
+    write_digest(tmp_path, run, [record], {"epochs": 5})
+    assert path.stat().st_mtime_ns == stamp  # unchanged content: the file is not rewritten
 
 
 def _bench_module():
