@@ -52,7 +52,17 @@ from safetensors import safe_open
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from run_digest import digest_path, read_digest, write_digest  # noqa: E402  (bench/)
+from run_digest import (  # noqa: E402  (bench/)
+    EPOCH,
+    carried,
+    carried_checkpoint,
+    digest_path,
+    drop_carried,
+    read_digest,
+    records_of,
+    with_prefix,
+    write_digest,
+)
 
 from espo_ros.config import build_config, parse_set_options  # noqa: E402
 from espo_ros.record.bag import bag_file_name, bag_files  # noqa: E402
@@ -199,13 +209,16 @@ def checkpoint_epoch(run_dir: Path) -> int | None:
 def run_state(runs_dir: Path, name: str, epochs: int) -> str:
     """'missing', 'complete' (its newest record finished with all ``epochs`` updates),
     'digest' (no record here, but a digest of a finished run: OUT/digests/NAME.json),
-    'resumable' (unfinished, with a checkpoint to continue from) or 'partial'."""
+    'resumable' (unfinished, with a checkpoint to continue from), 'carried' (no run folder
+    here, but OUT/digests carries the unfinished run and its checkpoint) or 'partial'."""
     run_dir = runs_dir / name
     parts = bag_files(run_dir) if run_dir.is_dir() else []
     if not parts:
         state = mcap_state(record_path(runs_dir, name))  # an earlier benchmark's NAME.mcap
         if state == "missing" and digest_path(runs_dir.parent, name).exists():
             return "digest"
+        if state == "missing" and carried(runs_dir.parent, name):
+            return "carried"
         if state == "complete" or not run_dir.is_dir():
             return state
     elif mcap_state(parts[-1]) == "complete" and _last_epoch(parts[-1]) == epochs - 1:
@@ -214,12 +227,34 @@ def run_state(runs_dir: Path, name: str, epochs: int) -> str:
     return "resumable" if done is not None and done < epochs else "partial"
 
 
-def load_digest(out: Path, name: str) -> tuple[RunData, dict[str, Any]]:
-    """The run NAME from OUT's digest, or exit with what is wrong with that file."""
+def load_digest(out: Path, name: str, unfinished: bool = False
+                ) -> tuple[RunData, dict[str, Any]]:
+    """The run NAME from OUT's digest (of the carried unfinished run), or exit with what is
+    wrong with that file."""
     try:
-        return read_digest(digest_path(out, name))
+        return read_digest(digest_path(out, name, unfinished))
     except ValueError as e:
         raise SystemExit(f"{e}; remove it to train the run again") from None
+
+
+def load_folder(runs_dir: Path, name: str) -> tuple[RunData, list[dict[str, Any]]]:
+    """The run of folder NAME over all its records, after the rows carried to this machine
+    when it was resumed from a carried checkpoint; and the carried records' entries."""
+    run = load_run_parts(runs_dir / name)[0]
+    out = runs_dir.parent
+    if not digest_path(out, name, True).exists():
+        return run, []
+    joined = with_prefix(run, load_digest(out, name, True)[0])
+    return joined, (records_of(digest_path(out, name, True)) if joined is not run else [])
+
+
+def _restore_carried(runs_dir: Path, name: str) -> None:
+    """The run folder of a carried run: its checkpoint and config, as it was left."""
+    run_dir = runs_dir / name
+    _, cfg = load_digest(runs_dir.parent, name, True)
+    run_dir.mkdir(parents=True)
+    shutil.copyfile(carried_checkpoint(runs_dir.parent, name), run_dir / "checkpoint.safetensors")
+    (run_dir / "config.json").write_text(json.dumps(cfg, indent=2))
 
 
 def _last_epoch(mcap: Path) -> int:
@@ -309,6 +344,11 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
         say(f"skip {name}: its records are not here; {digest.relative_to(runs_dir.parent)} "
             f"holds its {len(run.rows)} updates")
         return None
+    if state == "carried" and args.continue_:
+        _restore_carried(runs_dir, name)
+        state = "resumable"
+        say(f"{name}: its run folder is restored from the carried checkpoint in "
+            f"{carried_checkpoint(runs_dir.parent, name).relative_to(runs_dir.parent)}")
     if state in ("complete", "resumable") and run_dir.is_dir():
         _check_settings(run_dir, args)
     if state == "complete":
@@ -329,6 +369,9 @@ def _job(args: argparse.Namespace, runs_dir: Path, task: str, algo: str,
             f"{checkpoint_epoch(run_dir)} is discarded (--continue resumes from it)")
     elif state == "partial":
         say(f"restart {name}: {mcap.name} is unfinished (interrupted run)")
+    elif state == "carried":
+        say(f"restart {name}: its carried checkpoint is discarded (--continue resumes from it)")
+    drop_carried(runs_dir.parent, name)
     if mcap.exists() and mcap.parent == runs_dir:
         mcap.unlink()  # an earlier benchmark's unfinished NAME.mcap
     if run_dir.exists():
@@ -356,6 +399,19 @@ def _age(path: Path) -> str:
         return "-"
 
 
+def _status_rows(runs_dir: Path, name: str, state: str) -> list[dict[str, Any]]:
+    """The run's updates so far: progress.csv's, after any carried rows before them."""
+    out = runs_dir.parent
+    if state == "digest":
+        return load_digest(out, name)[0].rows
+    done: list[dict[str, Any]] = _progress_rows(runs_dir / name) if state != "missing" else []
+    if digest_path(out, name, True).exists():
+        first = int(done[0][EPOCH]) if done else math.inf
+        if first > 0:
+            done = [r for r in load_digest(out, name, True)[0].rows if r[EPOCH] < first] + done
+    return done
+
+
 def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
     """One line per requested run: state, updates and env steps done, training time, ETA
     (the remaining updates at the run's mean time per update so far)."""
@@ -366,10 +422,7 @@ def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
             for seed in args.seeds:
                 name = run_name(task, algo, seed, args.num_envs[task])
                 state = run_state(runs_dir, name, args.epochs)
-                done = _progress_rows(runs_dir / name) if state not in ("missing", "digest") \
-                    else []
-                if state == "digest":
-                    done = load_digest(runs_dir.parent, name)[0].rows
+                done = _status_rows(runs_dir, name, state)
                 n = len(done)
                 # Summed per update: a resumed run's Time/Total restarts in its new part.
                 spent = sum(float(r["Time/Epoch"]) for r in done)
@@ -1454,11 +1507,41 @@ def _load_record(runs_dir: Path, name: str) -> RunData:
         run = load_run(record_path(runs_dir, name))
         write_digest(runs_dir.parent, run, [record_path(runs_dir, name)], {})
         return run
-    run = load_run_parts(run_dir)[0]
-    cfg_path = run_dir / "config.json"
-    write_digest(runs_dir.parent, run, bag_files(run_dir),
-                 json.loads(cfg_path.read_text()) if cfg_path.exists() else {})
+    run, carried_records = load_folder(runs_dir, name)
+    write_digest(runs_dir.parent, run, [*carried_records, *bag_files(run_dir)], _config(run_dir))
+    drop_carried(runs_dir.parent, name)  # the finished run's digest holds those rows now
     return run
+
+
+def _config(run_dir: Path) -> dict[str, Any]:
+    cfg_path = run_dir / "config.json"
+    return json.loads(cfg_path.read_text()) if cfg_path.exists() else {}
+
+
+def carry_unfinished(args: argparse.Namespace, runs_dir: Path) -> list[RunData]:
+    """Every requested run that is not finished: a folder's with a checkpoint is carried
+    (OUT/digests: its rows up to the checkpoint and the checkpoint), so that --continue goes
+    on from there on a machine that has only the repository; one that is only carried is
+    read from there. Returns their rows so far, for the report's unfinished runs."""
+    out, found = runs_dir.parent, []
+    for task in args.tasks:
+        for algo in args.algos:
+            for seed in args.seeds:
+                name = run_name(task, algo, seed, args.num_envs[task])
+                state = run_state(runs_dir, name, args.epochs)
+                run_dir = runs_dir / name
+                if state == "carried":
+                    found.append(load_digest(out, name, True)[0])
+                elif state in ("resumable", "partial") and bag_files(run_dir) \
+                        and _progress_rows(run_dir):
+                    run, carried_records = load_folder(runs_dir, name)
+                    found.append(run)
+                    done = checkpoint_epoch(run_dir)
+                    if state == "resumable" and done and any(r[EPOCH] < done for r in run.rows):
+                        write_digest(out, run, [*carried_records, *bag_files(run_dir)],
+                                     _config(run_dir),
+                                     checkpoint=(run_dir / "checkpoint.safetensors", done))
+    return found
 
 
 def load_complete_runs(args: argparse.Namespace, runs_dir: Path
@@ -1480,19 +1563,6 @@ def load_complete_runs(args: argparse.Namespace, runs_dir: Path
                 else:
                     say(f"report: {name} is {state}; left out")
     return runs, from_digests
-
-
-def _unfinished_folders(args: argparse.Namespace, runs_dir: Path) -> list[Path]:
-    """Run folders of the requested runs that hold records with updates but are not done."""
-    found = []
-    for task in args.tasks:
-        for algo in args.algos:
-            for seed in args.seeds:
-                name = run_name(task, algo, seed, args.num_envs[task])
-                if run_state(runs_dir, name, args.epochs) in ("resumable", "partial") \
-                        and bag_files(runs_dir / name) and _progress_rows(runs_dir / name):
-                    found.append(runs_dir / name)
-    return found
 
 
 def _campaign_settings(run: RunData) -> list[str]:
@@ -1544,8 +1614,8 @@ def main(argv: list[str] | None = None) -> int:
         runs += extra
         variant_notes.append(note)
         from_digests += extra_digests
-    unfinished = [unfinished_run(load_run_parts(d)[0], args.epochs)
-                  for d in _unfinished_folders(args, out / "runs")]
+    unfinished = [unfinished_run(run, args.epochs)
+                  for run in carry_unfinished(args, out / "runs")]
     if not runs:
         if not unfinished:
             raise SystemExit(f"no run with recorded updates under {out / 'runs'}")

@@ -56,12 +56,30 @@ def test_a_killed_campaign_continues_and_reports_as_one_that_never_stopped(tmp_p
     line = next(x for x in status.stdout.splitlines() if NAME in x)
     assert "| resumable |" in line and "/4 |" in line, status.stdout
 
+    # Another machine with only the repository: the report carried the unfinished run (its
+    # rows so far and its checkpoint) in digests/, which --continue goes on from.
+    carry = bench(cut, "--report-only")
+    assert carry.returncode == 0, carry.stdout + carry.stderr
+    moved = tmp_path / "moved"
+    shutil.copytree(cut, moved, ignore=shutil.ignore_patterns("runs"))
+    assert bench(moved, "--status").stdout.count("| carried |") == 1
+    elsewhere = bench(moved, "--continue")
+    assert elsewhere.returncode == 0, elsewhere.stdout + elsewhere.stderr
+    assert f"{NAME}: its run folder is restored from the carried checkpoint" in elsewhere.stdout
+    assert not list((moved / "digests").glob(f"{NAME}.*.*"))  # finished: no longer carried
+
     resumed = bench(cut, "--continue")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert f"continue {NAME} from its checkpoint of update" in resumed.stdout
     whole = tmp_path / "whole"
     done = bench(whole)
     assert done.returncode == 0, done.stdout + done.stderr
+    # The run continued elsewhere is the run that never stopped, its carried rows first.
+    carried_run = json.loads((moved / "digests" / f"{NAME}.json").read_text())
+    assert [r["file"] for r in carried_run["records"]] == [f"{NAME}_0.mcap"] * 2
+    never_stopped = json.loads((whole / "digests" / f"{NAME}.json").read_text())
+    assert metrics(carried_run["rows"]) == metrics(never_stopped["rows"])
+    assert len(carried_run["rows"]) == 4 and carried_run["meta"]["parts"] == "2"
 
     run, finished = load_run_parts(cut / "runs" / NAME)
     reference, _ = load_run_parts(whole / "runs" / NAME)
