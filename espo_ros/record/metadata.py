@@ -8,6 +8,7 @@ contract's (:func:`espo_ros.contract.run_topics`).
 from __future__ import annotations
 
 import json
+import os
 import platform
 import shlex
 import struct
@@ -17,6 +18,7 @@ import time
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
+from espo_ros import FLOAT_KERNELS
 from espo_ros.config import TrainConfig
 
 
@@ -52,6 +54,8 @@ def run_metadata(cfg: TrainConfig, transport: str, command_line: list[str] | Non
         "config": json.dumps(settings, default=str),
         "versions": json.dumps(versions()),
         "git_commit": _git_commit(),
+        # What decides the floats beyond the seed (espo_ros/__init__.py): the kernels asked for.
+        "float_kernels": json.dumps({k: os.environ.get(k, "") for k in FLOAT_KERNELS}),
         "command_line": shlex.join(command_line if command_line is not None else sys.argv),
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         **(extra or {}),
