@@ -51,7 +51,10 @@ def test_readme_tour_matches_what_make_demo_prints(tmp_path: Path) -> None:
     epochs, summary = tour_lines()
     got = {without_seconds(line) for line in printed if line.startswith("epoch ")}
     stale = [line for line in epochs if without_seconds(line) not in got]
-    assert not stale, "README epoch lines the demo no longer prints:\n" + "\n".join(stale)
+    assert not stale, ("README epoch lines the demo no longer prints (if the code did not "
+                       "change: is the float-kernel pin of espo_ros/__init__.py in force on "
+                       "this CPU? docs/testing.md, 'Same seed, same run'):\n"
+                       + "\n".join(stale))
     ours = [line for line in printed if line.startswith("espo: summary:")]
     assert len(ours) == 1
     # The README's line names the record ("; record runs/...mcap"); --no-record prints none.
