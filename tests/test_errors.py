@@ -314,6 +314,26 @@ def test_a_damaged_record_is_used_or_refused_never_a_traceback(
         assert [p.name for p in cwd.iterdir()] == ["in.mcap"]
 
 
+@pytest.mark.ros  # replay publishes what it can read
+def test_a_damaged_schema_in_the_summary_is_refused_in_one_line(record: Path) -> None:
+    """The summary's schemas have no CRC: a flipped byte there reaches the message parser
+    (found by the test above: 'Mode' is no valid field name, '!' no float64 default)."""
+    data = bytearray(record.read_bytes())
+    at = data.rindex(b"string mode")  # the summary's copy; the chunks' copies are compressed
+    data[at + len("string ")] ^= 0x20  # 'mode' -> 'Mode'
+    with in_empty_dir() as cwd:
+        (cwd / "in.mcap").write_bytes(bytes(data))
+        code, out, err = espo("replay", "in.mcap", "--wait", "0", "--rate", "0")
+        assert_one_line_error(code, out, err, "in.mcap")
+        assert "UpdateStats schema the record holds" in err and "damaged" in err
+        code, out, err = espo("report", "in.mcap", "--out", "report")
+        assert_one_line_error(code, out, err, "in.mcap")
+        assert "stats messages do not decode with the schema" in err and "damaged" in err
+        assert [p.name for p in cwd.iterdir()] == ["in.mcap"]
+        code, out, err = espo("info", "in.mcap")  # what it can read, and why not the rest
+        assert code == 0 and "Traceback" not in out + err and "the record is damaged" in out
+
+
 # ------------------------------------------------------------------ node parameters
 def node(name: str, *params: str, timeout: float = 60) -> tuple[subprocess.CompletedProcess,
                                                                    list[str]]:

@@ -10,6 +10,8 @@ from the ``espo_run`` metadata): no list of metrics is kept here.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -199,10 +201,18 @@ def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
     path = Path(path)
     topic, meta = _check_recording(path, topic)
     rows: list[Row] = []
-    with path.open("rb") as f:
+    # The summary's schemas have no CRC: a damaged one fails in the (vendored, printing)
+    # rosidl parser, which is a damaged record, not a crash.
+    with path.open("rb") as f, contextlib.redirect_stderr(io.StringIO()):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, _, _, msg in reader.iter_decoded_messages(topics=[topic], log_time_order=True):
-            rows.append(row_from_msg(msg, meta))
+        try:
+            for _, _, _, msg in reader.iter_decoded_messages(topics=[topic],
+                                                             log_time_order=True):
+                rows.append(row_from_msg(msg, meta))
+        except Exception as exc:  # noqa: BLE001 - any parser or decoder error: damage
+            raise ValueError(f"{path}: the {topic} messages do not decode with the schema the "
+                             f"record holds ({type(exc).__name__}: {exc}); the record is "
+                             "damaged") from None
     return RunData(path=path, meta=meta, rows=rows, stats_topic=topic)
 
 
