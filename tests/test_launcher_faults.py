@@ -196,16 +196,18 @@ def test_killed_learner_is_reported_as_128_plus_signal(train, tmp_path):
 def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs, tmp_path):
     ns = f"/t_sig{os.getpid()}"
     procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
-           "-p", "num_envs:=2"]).wait_for("ready", timeout=60)  # within the 3 s below
+           "-p", "num_envs:=2"]).wait_for("ready", timeout=60)  # before the window below
     learner_args = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"sim_namespaces:=['{ns}']",
                     "-p", "num_envs:=2", "-p", "epochs:=50", "-p", "steps_per_epoch:=200",
                     "-p", "critic_iters:=1", "-p", f"run_dir:={tmp_path / 'run'}",
                     "-p", "wait_for_recorder:=true"]
-    # No recorder yet: the learner's own message and code, not "the sim timed out".
+    # No recorder yet: the learner's own message and code, not "the sim timed out". The
+    # window also holds finding the sim and its EnvSpec: 3 s was too short once beside the
+    # other test worker ("no EnvSpec from sim node(s) (waited 3 s)").
     alone = procs([node_executable("learner_node"), *learner_args,
-                   "-p", "connect_timeout:=3.0"])
+                   "-p", "connect_timeout:=10.0"])
     assert alone.wait(timeout=120) == EXIT_NO_RECORDER, alone.output
-    assert "no recorder subscribed to every run topic within 3 s" in alone.output
+    assert "no recorder subscribed to every run topic within 10 s" in alone.output
     out = tmp_path / "storm.mcap"
     recorder = procs([node_executable("recorder_node"), "--ros-args", "-r", f"__ns:={ns}",
                       "-p", f"output:={out}", "-p", f"sim_namespaces:=['{ns}']"])
