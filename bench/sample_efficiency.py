@@ -66,6 +66,7 @@ from run_digest import (  # noqa: E402  (bench/)
 
 from espo_ros.config import build_config, parse_set_options  # noqa: E402
 from espo_ros.record.bag import bag_file_name, bag_files  # noqa: E402
+from espo_ros.record.metadata import cpu_model  # noqa: E402
 from espo_ros.record.reader import inspect as inspect_mcap  # noqa: E402
 from espo_ros.record.report_data import RunData, load_run, summary  # noqa: E402
 from espo_ros.record.run_parts import load_run_parts  # noqa: E402
@@ -768,14 +769,7 @@ def plot_tasks(out: Path, runs: list[RunData], res: dict[str, Any]) -> None:
 
 # --------------------------------------------------------------------------- report
 def machine_info() -> dict[str, Any]:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         nproc = int(subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip())
     except (OSError, ValueError):
@@ -852,6 +846,14 @@ def _intro_section(runs: list[RunData], res: dict[str, Any], command: str,
     md.append(f"- Machine: {machine['nproc']} CPUs ({machine['cpu']}), {machine['platform']}, "
               f"Python {machine['python']}, torch {versions.get('torch', '?')}, "
               f"mujoco {versions.get('mujoco', '?')}; git {first.meta.get('git_commit', '?')}")
+    trained_on: dict[str, int] = {}
+    for r in runs:  # runs read from digests may come from other machines
+        kernels = r.meta.get("float_kernels", "")
+        key = (f"{r.meta.get('cpu', 'a CPU not recorded')}, float kernels "
+               f"{kernels or 'not pinned (before 2026-12-17)'}")
+        trained_on[key] = trained_on.get(key, 0) + 1
+    md.append("- Runs trained on: " + "; ".join(f"{k} ({n} run{'s' if n > 1 else ''})"
+                                               for k, n in trained_on.items()))
     if wall_total_s is not None:
         md.append(f"- Benchmark wall clock (training of the last benchmark invocation; "
                   f"runs that already existed are not in it): {wall_total_s / 60:.1f} min")

@@ -15,7 +15,7 @@ import torch
 
 from espo_ros import FLOAT_KERNELS
 from espo_ros.config import build_config
-from espo_ros.record.metadata import run_metadata
+from espo_ros.record.metadata import cpu_model, run_metadata
 
 
 def metrics(env: dict[str, str], out: Path) -> list[dict[str, str]]:
@@ -40,7 +40,8 @@ def test_a_run_uses_the_pinned_kernels_unless_told_otherwise(tmp_path: Path) -> 
     assert pinned != metrics({**unset, "MKL_CBWR": "AUTO"}, tmp_path / "auto")
 
 
-def test_the_record_says_which_kernels_the_run_asked_for() -> None:
+def test_the_record_says_which_kernels_the_run_asked_for_and_on_which_cpu() -> None:
     meta = run_metadata(build_config(), "inprocess", ["espo", "train"])
     assert json.loads(meta["float_kernels"]) == {k: os.environ[k] for k in FLOAT_KERNELS}
+    assert meta["cpu"] == cpu_model() and meta["cpu"] not in ("", "unknown")
     assert set(FLOAT_KERNELS) == {"ATEN_CPU_CAPABILITY", "MKL_CBWR"}

@@ -22,6 +22,17 @@ from espo_ros import FLOAT_KERNELS
 from espo_ros.config import TrainConfig
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux), else what platform says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def _git_commit() -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -56,6 +67,7 @@ def run_metadata(cfg: TrainConfig, transport: str, command_line: list[str] | Non
         "git_commit": _git_commit(),
         # What decides the floats beyond the seed (espo_ros/__init__.py): the kernels asked for.
         "float_kernels": json.dumps({k: os.environ.get(k, "") for k in FLOAT_KERNELS}),
+        "cpu": cpu_model(),
         "command_line": shlex.join(command_line if command_line is not None else sys.argv),
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         **(extra or {}),
