@@ -850,7 +850,7 @@ def _intro_section(runs: list[RunData], res: dict[str, Any], command: str,
     for r in runs:  # runs read from digests may come from other machines
         kernels = r.meta.get("float_kernels", "")
         key = (f"{r.meta.get('cpu', 'a CPU not recorded')}, float kernels "
-               f"{kernels or 'not pinned (before 2026-12-17)'}")
+               f"{kernels or 'not pinned (a record from before the pin)'}")
         trained_on[key] = trained_on.get(key, 0) + 1
     md.append("- Runs trained on: " + "; ".join(f"{k} ({n} run{'s' if n > 1 else ''})"
                                                for k, n in trained_on.items()))
