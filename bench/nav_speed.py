@@ -36,6 +36,7 @@ from espo_ros.envs import register_tasks
 from espo_ros.envs.nav import NavGoalEnv
 from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
+from espo_ros.record.metadata import cpu_model
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "bench" / "results"
@@ -131,7 +132,7 @@ def main() -> int:
     load_after = os.getloadavg()
     meta = {"date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "machine": platform.machine(), "cpus": os.cpu_count(),
-            "processor": _cpu_model(), "mujoco": mujoco.__version__,
+            "processor": cpu_model(), "mujoco": mujoco.__version__,
             "gymnasium": gymnasium.__version__, "numpy": np.__version__,
             "load_before": load_before, "load_after": load_after, "episodes": episodes}
     out = {"meta": meta, "results": results}
@@ -141,16 +142,6 @@ def main() -> int:
         (RESULTS / "nav_speed.md").write_text(markdown(out))
     print(markdown(out))
     return 0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def markdown(out: dict) -> str:
