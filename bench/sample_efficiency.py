@@ -51,6 +51,7 @@ from safetensors import safe_open
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))  # run_digest, also when loaded by path (tests)
 
 from run_digest import (  # noqa: E402  (bench/)
     EPOCH,
