@@ -31,11 +31,12 @@ from typing import Any
 from espo_ros.record.bag import bag_file_name
 from espo_ros.record.fields import MODE_METRIC, SAMPLE_TIMING_METRIC
 from espo_ros.record.report_data import RunData
+from espo_ros.record.run_parts import join_rows, missing_updates
 
 FORMAT = "espo_ros campaign run digest 1"
 FOLDER = "digests"
 UNFINISHED = ".unfinished"
-EPOCH, TIME = "Train/Epoch", "Time/Total"
+EPOCH = "Train/Epoch"
 STRING_METRICS = frozenset({MODE_METRIC, SAMPLE_TIMING_METRIC})
 _NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -126,17 +127,13 @@ def with_prefix(run: RunData, prefix: RunData | None) -> RunData:
     it is returned as is."""
     if prefix is None or not run.rows or run.rows[0][EPOCH] == 0:
         return run
-    first = run.rows[0][EPOCH]
-    kept = [r for r in prefix.rows if r[EPOCH] < first]
-    offset = kept[-1][TIME] if kept else 0.0
-    rows = [*kept, *({**r, TIME: r[TIME] + offset} for r in run.rows)]
+    rows = join_rows([prefix.rows, run.rows])
     meta = {**run.meta, "parts": str(int(prefix.meta.get("parts", "1"))
                                      + int(run.meta.get("parts", "1")))}
     for key in ("started_at", "command_line"):
         if key in prefix.meta:
             meta[key] = prefix.meta[key]
-    held = {int(r[EPOCH]) for r in rows}
-    missing = [e for e in range(int(rows[-1][EPOCH]) + 1) if e not in held]
+    missing = missing_updates(rows)
     meta.pop("missing_updates", None)
     if missing:
         meta["missing_updates"] = ",".join(map(str, missing))

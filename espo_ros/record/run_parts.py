@@ -36,6 +36,26 @@ def load_part(path: Path) -> tuple[RunData, bool]:
     return part, False
 
 
+def join_rows(parts: list[list[Row]]) -> list[Row]:
+    """One run's rows from its parts' (each non-empty): part k's updates before part k+1's
+    first, ``Time/Total`` continued across parts."""
+    rows: list[Row] = []
+    offset = 0.0
+    for k, part in enumerate(parts):
+        later = parts[k + 1][0][EPOCH] if k + 1 < len(parts) else None
+        kept = [r for r in part if later is None or r[EPOCH] < later]
+        rows += [{**r, TIME: r[TIME] + offset} for r in kept]
+        if kept:
+            offset = rows[-1][TIME]
+    return rows
+
+
+def missing_updates(rows: list[Row]) -> list[int]:
+    """The updates up to the last that no row holds."""
+    held = {int(r[EPOCH]) for r in rows}
+    return [e for e in range(int(rows[-1][EPOCH]) + 1) if e not in held]
+
+
 def load_run_parts(folder: str | os.PathLike[str]) -> tuple[RunData, list[bool]]:
     """The run of ``folder`` over all its records, and for each record whether it is
     finished. Metadata: the last part's (its settings and epochs), with the first part's
@@ -51,23 +71,16 @@ def load_run_parts(folder: str | os.PathLike[str]) -> tuple[RunData, list[bool]]
     if not paths:
         raise ValueError(f"{folder} holds no run record (<folder>_N.mcap)")
     parts = [load_part(p) for p in paths]
-    rows: list[Row] = []
-    offset = 0.0
-    for k, (part, _) in enumerate(parts):
+    for part, _ in parts:
         if not part.rows:
             raise ValueError(f"{part.path} holds no update (UpdateStats) rows")
-        later = parts[k + 1][0].rows[0][EPOCH] if k + 1 < len(parts) else None
-        kept = [r for r in part.rows if later is None or r[EPOCH] < later]
-        rows += [{**r, TIME: r[TIME] + offset} for r in kept]
-        if kept:
-            offset = rows[-1][TIME]
+    rows = join_rows([part.rows for part, _ in parts])
     first, last = parts[0][0], parts[-1][0]
     meta = {**last.meta, "parts": str(len(parts))}
     for key in ("started_at", "command_line"):
         if key in first.meta:
             meta[key] = first.meta[key]
-    held = {int(r[EPOCH]) for r in rows}
-    missing = [e for e in range(int(rows[-1][EPOCH]) + 1) if e not in held]
+    missing = missing_updates(rows)
     if missing:
         meta["missing_updates"] = ",".join(map(str, missing))
     run = RunData(path=first.path, meta=meta, rows=rows, stats_topic=last.stats_topic)
