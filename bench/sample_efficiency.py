@@ -526,6 +526,26 @@ def samples_to_target(run: RunData, target: float, limit: float) -> int | None:
     return None if hit is None else hit[0]
 
 
+def time_per_sample(run: RunData) -> dict[str, float]:
+    """Where a run's training time went, per sample: the rollout's seconds per env step and
+    the update's seconds per sample of its batch, over all updates and over ESPO's topped-up
+    and other updates apart (a top-up computes both directions twice: once on the first
+    batch to decide, once on the whole batch)."""
+    steps = np.diff(run.column("TotalEnvSteps"), prepend=0.0)
+    rollout, update = run.column("Time/Rollout"), run.column("Time/Update")
+    topped = np.asarray([bool(row.get("ESPO/ToppedUp")) for row in run.rows])
+
+    def per_sample(seconds: np.ndarray, mask: np.ndarray) -> float:
+        n = float(steps[mask].sum())
+        return float(seconds[mask].sum()) / n if n else math.nan
+
+    every = np.ones(steps.shape, dtype=bool)
+    return {"rollout_s_per_step": per_sample(rollout, every),
+            "update_s_per_sample": per_sample(update, every),
+            "update_s_per_sample_topped_up": per_sample(update, topped),
+            "update_s_per_sample_not_topped_up": per_sample(update, ~topped)}
+
+
 def first_finite(values: np.ndarray) -> float:
     finite = values[np.isfinite(values)]
     return float(finite[0]) if finite.size else math.nan
@@ -581,6 +601,7 @@ def _algo_stats(algo: str, members: list[RunData]) -> dict[str, Any]:
         "episodes_per_update": episodes,
         "updates_without_finished_episode": no_episode,
         "wall_time_s": [s["wall_time_s"] for s in sums],
+        "time_per_sample": [time_per_sample(r) for r in members],
         "initial_ep_ret": [first_finite(r.column("Metrics/EpRet")) for r in members],
         "safety_start_epoch": rcfg.get("safety_start_epoch"),
         "zeta_effective": [rcfg.get("zeta_plus"), rcfg.get("zeta_minus")]
@@ -1161,11 +1182,25 @@ def _wall_section(A: dict[str, Any]) -> list[str]:
     rows = []
     for algo, a in A.items():
         m, _ = ms(a["wall_time_s"])
+        split = a.get("time_per_sample", [])
         rows.append([algo, pm(a["wall_time_s"], ".1f"),
-                     "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"])
+                     "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"]
+                    + [fmt(ms([t[key] * 1e6 for t in split])[0], ".0f") for key in
+                       ("rollout_s_per_step", "update_s_per_sample",
+                        "update_s_per_sample_topped_up", "update_s_per_sample_not_topped_up")])
+    text = ("Per sample (mean over seeds): the rollout's time per env step and the "
+            "update's time per sample of its batch (the trainer's Time/Rollout and "
+            "Time/Update over the TotalEnvSteps each update added), over all updates and "
+            "over the topped-up and the other updates apart. A top-up computes both "
+            "directions on the first batch to decide, then again on the whole batch, so "
+            "ESPO's saving in time can fall short of its saving in samples. Two runs "
+            "trained at a time, so each figure also depends on the run beside it.\n")
     return ["### Wall-clock time per run (trainer's Time/Total, mean ± std over seeds)\n",
-            f"Paper: {PAPER_TIME}.\n",
-            table(["algo", "wall time [s]", "ESPO's saving vs this algo"], rows)]
+            f"Paper: {PAPER_TIME}.\n", text,
+            table(["algo", "wall time [s]", "ESPO's saving vs this algo",
+                   "rollout [µs / env step]", "update [µs / sample]",
+                   "update, topped-up updates [µs / sample]",
+                   "update, other updates [µs / sample]"], rows)]
 
 
 def _task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:

@@ -196,3 +196,27 @@ def test_a_reward_target_is_hit_at_the_first_fresh_update_whose_trailing_means_p
     assert se.target_hit(run, 3.0, 15.0) == (7000, 160.0)  # the cost gate holds it back
     assert se.target_hit(run, 6.5, 20.0) is None
     assert se.samples_to_target(run, 3.0, 20.0) == 6000
+
+
+def test_time_per_sample_splits_rollout_and_update_and_the_topped_up_updates_apart():
+    from espo_ros.record.report_data import RunData
+
+    se = _bench_module()
+    # Two plain updates of 600 samples (update 0.3 s each) and one topped-up update of 1100
+    # (update 1.1 s: it computed the directions twice); rollout 1 ms per step throughout.
+    sizes, updates, topped = [600, 1100, 600], [0.3, 1.1, 0.3], [False, True, False]
+    rows, total = [], 0
+    for n, u, t in zip(sizes, updates, topped):
+        total += n
+        rows.append({"TotalEnvSteps": total, "Time/Rollout": n * 1e-3, "Time/Update": u,
+                     "ESPO/ToppedUp": t})
+    got = se.time_per_sample(RunData(path=Path("x.mcap"), meta={}, rows=rows))
+    assert got["rollout_s_per_step"] == pytest.approx(1e-3)
+    assert got["update_s_per_sample"] == pytest.approx(1.7 / 2300)
+    assert got["update_s_per_sample_topped_up"] == pytest.approx(1.1 / 1100)
+    assert got["update_s_per_sample_not_topped_up"] == pytest.approx(0.6 / 1200)
+    # A baseline never tops up: its topped-up figure is undefined, not zero.
+    for row in rows:
+        row["ESPO/ToppedUp"] = False
+    got = se.time_per_sample(RunData(path=Path("x.mcap"), meta={}, rows=rows))
+    assert math.isnan(got["update_s_per_sample_topped_up"])
