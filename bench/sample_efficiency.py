@@ -32,6 +32,7 @@ import argparse
 import concurrent.futures as cf
 import csv
 import datetime as _dt
+import heapq
 import json
 import math
 import os
@@ -418,7 +419,7 @@ def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
     """One line per requested run: state, updates and env steps done, training time, ETA
     (the remaining updates at the run's mean time per update so far)."""
     header = ["run", "state", "updates", "env steps", "training time", "last update", "ETA"]
-    rows, left = [], []
+    rows, left = [], {}
     for task in args.tasks:
         for algo in args.algos:
             for seed in args.seeds:
@@ -431,17 +432,29 @@ def show_status(args: argparse.Namespace, runs_dir: Path) -> None:
                 per = float(np.mean([float(r["Time/Epoch"]) for r in done])) if done \
                     else math.nan
                 eta = 0.0 if state in ("complete", "digest") else (args.epochs - n) * per
-                left.append(eta)
+                left[name] = eta
                 rows.append([name, state, f"{n}/{args.epochs}",
                              f"{int(done[-1]['TotalEnvSteps']):,}" if done else "0",
                              f"{spent / 60:.1f} min", _age(runs_dir / name / "progress.csv"),
                              "-" if state in ("complete", "digest") else
                              (f"{eta / 60:.0f} min" if math.isfinite(eta) else "unknown")])
     say(table(header, rows).rstrip())
-    known = [e for e in left if math.isfinite(e)]
+    # In the order the benchmark queues them: the slots finish when the last run does.
+    known = [left[run_name(task, algo, seed, args.num_envs[task])]
+             for task, algo, seed in queue_order(args)]
+    known = [e for e in known if math.isfinite(e)]
     say(f"remaining: {sum(known) / 60:.0f} min of training"
         f"{' (runs not started: unknown)' if len(known) < len(left) else ''}, "
-        f"{sum(known) / 60 / args.jobs:.0f} min at {args.jobs} at a time")
+        f"{makespan(known, args.jobs) / 60:.0f} min at {args.jobs} at a time")
+
+
+def makespan(durations: list[float], workers: int) -> float:
+    """When the last of ``durations`` ends if each, in order, starts on the first free of
+    ``workers`` slots (as _run_jobs' pool takes them)."""
+    free = [0.0] * max(1, workers)
+    for d in durations:
+        heapq.heappush(free, heapq.heappop(free) + d)
+    return max(free)
 
 
 def _run_jobs(jobs: list[Job], n_parallel: int) -> list[str]:
@@ -464,14 +477,18 @@ def _run_jobs(jobs: list[Job], n_parallel: int) -> list[str]:
     return failures
 
 
+def queue_order(args: argparse.Namespace) -> list[tuple[str, str, int]]:
+    """(task, algo, seed) in the order the benchmark runs them. Seed by seed, so that a
+    campaign stopped part-way has every algorithm on its first seeds rather than every seed
+    of its first algorithms; within a seed the longest first (PPO's 40 passes make ppo_lag
+    the slowest), so the two slots finish close."""
+    return [(task, algo, seed) for seed in args.seeds for task in args.tasks
+            for algo in sorted(args.algos, key=lambda a: 0 if a == "ppo_lag" else 1)]
+
+
 def run_benchmark(args: argparse.Namespace, runs_dir: Path) -> None:
     runs_dir.mkdir(parents=True, exist_ok=True)
-    # Seed by seed, so that a campaign stopped part-way has every algorithm on its first
-    # seeds rather than every seed of its first algorithms; within a seed the longest first
-    # (PPO's 40 passes make ppo_lag the slowest), so the two slots finish close.
-    jobs = [job for seed in args.seeds
-            for task in args.tasks
-            for algo in sorted(args.algos, key=lambda a: 0 if a == "ppo_lag" else 1)
+    jobs = [job for task, algo, seed in queue_order(args)
             if (job := _job(args, runs_dir, task, algo, seed)) is not None]
     if not jobs:
         return

@@ -220,3 +220,13 @@ def test_time_per_sample_splits_rollout_and_update_and_the_topped_up_updates_apa
         row["ESPO/ToppedUp"] = False
     got = se.time_per_sample(RunData(path=Path("x.mcap"), meta={}, rows=rows))
     assert math.isnan(got["update_s_per_sample_topped_up"])
+
+
+def test_the_remaining_time_at_n_at_a_time_is_when_the_last_queued_run_ends():
+    se = _bench_module()
+    # Two slots: the long run keeps one busy while the short ones share the other.
+    assert se.makespan([26.0, 11.0], 2) == 26.0
+    assert se.makespan([10.0, 10.0, 10.0], 2) == 20.0
+    assert se.makespan([10.0, 10.0, 10.0], 1) == 30.0
+    assert se.makespan([30.0, 5.0, 5.0, 5.0], 2) == 30.0
+    assert se.makespan([], 2) == 0.0
