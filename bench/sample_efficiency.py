@@ -1199,7 +1199,7 @@ def _wall_section(A: dict[str, Any]) -> list[str]:
     rows = []
     for algo, a in A.items():
         m, _ = ms(a["wall_time_s"])
-        split = a.get("time_per_sample", [])
+        split = a["time_per_sample"]
         rows.append([algo, pm(a["wall_time_s"], ".1f"),
                      "-" if algo == "espo" else f"{fmt((m - espo_t) / m * 100, '.1f')}%"]
                     + [fmt(ms([t[key] * 1e6 for t in split])[0], ".0f") for key in
