@@ -145,12 +145,49 @@ def test_command_flood_delays_but_never_changes_the_run(procs, ros_node, referen
         assert run.wait(timeout=300) == 0, run.output
     assert flood.bursts >= 2, flood.bursts  # 10,000 forged commands a burst, during the run
     assert rows(tmp_path / "run" / "progress.csv") == reference
-    # The sim's queue overflowed: the learner's own command was lost and sent again.
-    assert count(RESENT, run.output) >= 1
+    # Whether the run's own command is crowded out of the sim's queue (and sent again)
+    # depends on how fast this machine drains it, as for the answer flood: a quiet CI box
+    # kept up once. The next test makes the learner send again on every machine.
     the_sim.stop()
     # The flood reached the sim (more than one queue's worth; DDS drops what overflows the
     # 1000-deep queues, so not every one of the 20,000 arrives).
     assert count(SIM_REJECTED, the_sim.output) > 1000
+
+
+def test_a_sim_paused_mid_rollout_is_sent_the_command_again_and_answers_it_once(
+        procs, ros_node, reference, tmp_path) -> None:
+    """A sim that stops answering for 2 s (SIGSTOP, as a stalled host) mid-rollout: the
+    learner sends the command again every resend_after (0.5 s); the sim, resumed, steps once
+    and answers the repeats from its cache; the learner drops them; the run is unchanged."""
+    from espo_msgs.msg import StepBatch
+
+    from espo_ros.ros.qos import STEP_QOS
+
+    key = write_key_file(tmp_path / "run.key")
+    ns = "/t_paused"
+    the_sim = sim(procs, ns, key)
+    paused = threading.Event()
+
+    def pause_once(msg) -> None:  # an answer well inside the first rollout: more follow
+        if msg.step_index >= 20 and not paused.is_set():
+            paused.set()
+            the_sim.popen.send_signal(signal.SIGSTOP)
+
+    ros_node.create_subscription(StepBatch, f"{ns}/sim/transitions", pause_once, STEP_QOS)
+    run = learner(procs, ns, tmp_path / "run", key)
+    try:
+        deadline = time.monotonic() + 120
+        while not paused.is_set():
+            assert time.monotonic() < deadline and run.popen.poll() is None, run.output
+            time.sleep(0.01)
+        time.sleep(2.0)
+    finally:
+        the_sim.popen.send_signal(signal.SIGCONT)
+    assert run.wait(timeout=300) == 0, run.output
+    assert rows(tmp_path / "run" / "progress.csv") == reference
+    assert count(RESENT, run.output) >= 2  # 2 s paused: sent again at least every 0.5 s
+    the_sim.stop()
+    assert count(ANSWERED_AGAIN, the_sim.output) >= 1  # the repeats: answered, not stepped
 
 
 @pytest.mark.slow
@@ -304,8 +341,12 @@ def test_replay_of_another_run_into_a_live_run_changes_nothing(procs, reference,
     run.wait_for("training espo", timeout=120)
     run.popen.send_signal(signal.SIGSTOP)  # mid-run until the replay is under way
     try:
+        # Its spec, commands and answers only: looped, they arrive all the time (the whole
+        # record loops every 1.6 s, its answers within 0.1 s of that, which a learner that
+        # trains for 1 s after SIGCONT and only then matches the replay's writers can miss).
         replay = procs([sys.executable, "-m", "espo_ros.cli", "replay", str(record),
-                        "--rate", "1", "--loop"])
+                        "--rate", "1", "--loop", "--topics", f"{ns}/sim/spec",
+                        f"{ns}/learner/command", f"{ns}/sim/transitions"])
         the_sim.wait_for("rejected command", timeout=60)  # replayed commands arrive
     finally:
         run.popen.send_signal(signal.SIGCONT)
