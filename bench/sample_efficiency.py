@@ -660,6 +660,31 @@ def _add_samples_to_target(per_algo: dict[str, Any], algos: dict[str, list[RunDa
     return targets
 
 
+PAIRED_KEYS = ("final_ep_ret", "final_ep_cost", "total_env_steps", "wall_time_s")
+
+
+def paired_differences(A: dict[str, Any], other: str, key: str) -> dict[str, list]:
+    """ESPO's ``key`` minus ``other``'s at each seed both ran, in seed order.
+
+    The seeds pair up: a seed fixes the initial weights and the envs' seeds (every baseline's
+    first update is the same rollout), and on Hopper the seeds spread more than the
+    algorithms do, so the difference at one seed is the sharper test.
+    """
+    espo = dict(zip(A["espo"]["seeds"], A["espo"][key]))
+    base = dict(zip(A[other]["seeds"], A[other][key]))
+    seeds = [s for s in espo if s in base and espo[s] is not None and base[s] is not None
+             and math.isfinite(espo[s]) and math.isfinite(base[s])]
+    return {"seeds": seeds, "differences": [espo[s] - base[s] for s in seeds]}
+
+
+def _paired(A: dict[str, Any]) -> dict[str, Any]:
+    """Every other algorithm (baselines and variants) against ESPO, seed by seed."""
+    if "espo" not in A:
+        return {}
+    return {other: {key: paired_differences(A, other, key) for key in PAIRED_KEYS}
+            for other in A if other != "espo"}
+
+
 def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
     """One task's results: per-algorithm numbers plus the task-wide ones."""
     limit = next(iter(algos.values()))[0].cost_limit
@@ -688,7 +713,7 @@ def _task_result(algos: dict[str, list[RunData]]) -> dict[str, Any]:
             and n_stale / n_updates <= STALE_SHARE_MAX else "fresh",
             "espo_budget": budget,
             "best_final_algo": best_algo, "best_final_ep_ret": best,
-            "initial_ep_ret": initial, "targets": targets}
+            "initial_ep_ret": initial, "targets": targets, "paired": _paired(per_algo)}
 
 
 def analyse(runs: list[RunData]) -> dict[str, Any]:
@@ -1159,6 +1184,41 @@ def _finals_section(t: dict[str, Any]) -> list[str]:
             table(FINALS_HEADER, rows)]
 
 
+def _paired_cell(d: dict[str, list], spec: str, better: str, unit: float = 1.0,
+                 suffix: str = "") -> str:
+    """'-395 / +22 / -25 (mean -133 ± 191; ESPO higher at 1 of 3)' for one comparison,
+    each value divided by ``unit`` and followed by ``suffix`` (samples in thousands: k)."""
+    diffs = d["differences"]
+    if not diffs:
+        return "n/a"
+    wins = sum(1 for v in diffs if (v > 0 if better == "higher" else v < 0))
+    m, sd = ms(diffs)
+    return (" / ".join(format(v / unit, "+" + spec) + suffix for v in diffs)
+            + f" (mean {format(m / unit, '+' + spec)}{suffix} ± {fmt(sd / unit, spec)}"
+            f"{suffix}; ESPO {better} at {wins} of {len(diffs)})")
+
+
+def _paired_section(t: dict[str, Any]) -> list[str]:
+    """ESPO minus each other algorithm at the same seed."""
+    if not t.get("paired"):
+        return []
+    rows = []
+    for other, p in t["paired"].items():
+        rows.append([other, ", ".join(str(s) for s in p["final_ep_ret"]["seeds"]),
+                     _paired_cell(p["final_ep_ret"], ".0f", "higher"),
+                     _paired_cell(p["final_ep_cost"], ".1f", "lower"),
+                     _paired_cell(p["total_env_steps"], ".0f", "lower", 1e3, "k"),
+                     _paired_cell(p["wall_time_s"], ".0f", "lower")])
+    text = ("ESPO's value minus the other algorithm's at the same seed, seed by seed, then "
+            "the mean ± std of those differences and at how many seeds ESPO came out ahead. "
+            "A seed fixes the initial weights and the envs' seeds, so this takes out the "
+            "spread between seeds that the means ± std above carry; a difference whose "
+            "sign changes from seed to seed is not resolved by these seeds.\n")
+    return ["### ESPO against each algorithm at the same seed (paired differences)\n", text,
+            table(["other", "seeds", "final EpRet", "final EpCost", "samples",
+                   "wall time [s]"], rows)]
+
+
 MIX_HEADER = ["algo", *STEP_MODES, "soft+conflict", "top-ups",
               "episodes finished / update", "updates with no finished episode",
               "cost steps decided on the last-100 window"]
@@ -1228,6 +1288,7 @@ def _task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list
     md += _rebuttal_section(task, t)
     md += _targets_section(t)
     md += _finals_section(t)
+    md += _paired_section(t)
     md += _mix_section(A)
     md += _wall_section(A)
     md.append("### What these runs show\n")

@@ -230,3 +230,28 @@ def test_the_remaining_time_at_n_at_a_time_is_when_the_last_queued_run_ends():
     assert se.makespan([10.0, 10.0, 10.0], 1) == 30.0
     assert se.makespan([30.0, 5.0, 5.0, 5.0], 2) == 30.0
     assert se.makespan([], 2) == 0.0
+
+
+def test_espo_is_compared_with_each_algorithm_at_the_same_seed_only():
+    se = _bench_module()
+    # PPO-Lag ran seeds 0 and 2 only, listed in another order; ESPO's seed 1 has no final
+    # EpRet (NaN). Pairs are made by seed, never by position, and only of finite values.
+    A = {"espo": {"seeds": [0, 1, 2], "final_ep_ret": [900.0, math.nan, 500.0],
+                  "final_ep_cost": [26.0, 24.0, 14.0]},
+         "ppo_lag": {"seeds": [2, 0], "final_ep_ret": [550.0, 1300.0],
+                     "final_ep_cost": [20.0, 30.0]},
+         "cup": {"seeds": [0, 1, 2], "final_ep_ret": [800.0, 700.0, 600.0],
+                 "final_ep_cost": [20.0, 20.0, 20.0]}}
+    ret = se.paired_differences(A, "ppo_lag", "final_ep_ret")
+    assert ret == {"seeds": [0, 2], "differences": [-400.0, -50.0]}
+    cost = se.paired_differences(A, "ppo_lag", "final_ep_cost")
+    assert cost == {"seeds": [0, 2], "differences": [-4.0, -6.0]}
+    assert se.paired_differences(A, "cup", "final_ep_ret") == \
+        {"seeds": [0, 2], "differences": [100.0, -100.0]}
+    # Ahead means higher for the reward and lower for the cost.
+    assert se._paired_cell(ret, ".0f", "higher").endswith("ESPO higher at 0 of 2)")
+    assert se._paired_cell(cost, ".1f", "lower") == \
+        "-4.0 / -6.0 (mean -5.0 ± 1.0; ESPO lower at 2 of 2)"
+    samples = {"seeds": [0, 1], "differences": [-120_000.0, -150_000.0]}
+    assert se._paired_cell(samples, ".0f", "lower", 1e3, "k") == \
+        "-120k / -150k (mean -135k ± 15k; ESPO lower at 2 of 2)"
