@@ -154,7 +154,9 @@ def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_pa
 
     ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     pub = ros_node.create_publisher(CommandBatch, "/t_bad/learner/command", STEP_QOS)
-    sim = procs(sim_cmd("/t_bad", 4, "-p", "lease_timeout:=2.0"))
+    # A lease long enough for the checks below, a reset sent again among them included
+    # (2 s once lapsed before the probe's takeover attempt on a loaded machine).
+    sim = procs(sim_cmd("/t_bad", 4, "-p", "lease_timeout:=6.0"))
     sim.wait_for("ready", timeout=60)
     bad_seed = call_reset(ros_node, "/t_bad", -1, 5)
     assert not bad_seed.success and "seed -1 is invalid: expected 0 <= seed" in bad_seed.message
@@ -179,17 +181,20 @@ def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_pa
     while len(diagnostics) < 5 and time.monotonic() < deadline:
         time.sleep(0.05)
     with lock:
-        assert len(diagnostics) == 5, diagnostics
-        assert "seed -1 is invalid" in diagnostics[0]
-        assert "wrong step index 7: expected 0" in diagnostics[1]
-        assert "wrong length 5" in diagnostics[2] and "expected" in diagnostics[2]
-        assert "non-finite" in diagnostics[3]
-        assert "session 0000000000000006 is not this sim's" in diagnostics[4]
+        # A reset answered after resend_after is asked again (call_reset) and refused again
+        # with the same message: the same refusal twice in a row counts once.
+        seen = [m for i, m in enumerate(diagnostics) if i == 0 or m != diagnostics[i - 1]]
+        assert len(seen) == 5, diagnostics
+        assert "seed -1 is invalid" in seen[0]
+        assert "wrong step index 7: expected 0" in seen[1]
+        assert "wrong length 5" in seen[2] and "expected" in seen[2]
+        assert "non-finite" in seen[3]
+        assert "session 0000000000000006 is not this sim's" in seen[4]
     sim.wait_for("rejected command for step 7", timeout=10)
     # Another learner cannot take the leased sim over ...
     taken = call_reset(ros_node, "/t_bad", 0, 7)
     assert not taken.success and "leased to session 0000000000000005" in taken.message
-    # ... but once the lease lapses (2 s without a message), a real learner opens its own
+    # ... but once the lease lapses (6 s without a message), a real learner opens its own
     # session (it asks again while the sim is leased) and trains to the end.
     learner = procs(learner_cmd("/t_bad", tmp_path, 4, 2))
     assert learner.wait(timeout=180) == 0, learner.output
@@ -201,12 +206,11 @@ def test_learner_stops_with_clear_error_when_sim_dies(procs, tmp_path) -> None:
     learner = procs(learner_cmd("/t_kill", tmp_path, 4, 50, "-p", "step_timeout:=3.0"))
     learner.wait_for("epoch    1/50", timeout=120)
     sim.popen.send_signal(signal.SIGKILL)
-    killed_at = time.monotonic()
-    code = learner.wait(timeout=60)
-    elapsed = time.monotonic() - killed_at
-    assert code == 3, learner.output
+    assert learner.wait(timeout=60) == 3, learner.output
     assert "stopped answering" in learner.output and "/t_kill" in learner.output
-    assert elapsed < 3.0 + 15.0  # the step timeout plus shutdown, never a hang
+    # The 3 s timeout ended it, not the default 10 s; no wall-clock bound, which a loaded
+    # machine's shutdown broke in the twin test (test_session_faults).
+    assert "within the step timeout of 3 s" in learner.output, learner.output
     # What was recorded before the failure is kept.
     assert len(read_progress(tmp_path / "progress.csv")) >= 1
 

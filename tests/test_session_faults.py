@@ -64,16 +64,20 @@ class Flood:
     The forgeries carry the run's session, sim id and the step in flight (DDS carries them in
     the clear) and a random MAC: the costliest kind to reject, so the receiver falls behind
     and its depth-1000 reader queue drops messages, the run's own among them.
+
+    A burst starts once the run's step index reaches each of ``at_steps`` (by default one in
+    each of the two updates' rollouts of 120 steps), not on a timer: a fast machine's run
+    once ended before a timed second burst.
     """
 
-    def __init__(self, node, ns: str, topic: str, burst: int = 10_000, bursts: int = 2,
-                 pause: float = 1.0):
+    def __init__(self, node, ns: str, topic: str, burst: int = 10_000,
+                 at_steps: tuple[int, ...] = (1, 150)):
         from espo_msgs.msg import CommandBatch, StepBatch
 
         from espo_ros.ros.qos import STEP_QOS
 
         self.kind = CommandBatch if topic == "learner/command" else StepBatch
-        self.burst, self.max_bursts, self.pause = burst, bursts, pause
+        self.burst, self.at_steps = burst, at_steps
         self.session, self.step, self.sim_id = 0, 0, ""
         self.sent = 0
         self.bursts = 0
@@ -108,16 +112,16 @@ class Flood:
                          truncated=[False] * 4, mac=mac)
 
     def _run(self) -> None:
-        while not self.stop.is_set() and self.bursts < self.max_bursts:
-            if not self.session or (self.kind.__name__ == "StepBatch" and not self.sim_id):
-                time.sleep(0.01)
+        while not self.stop.is_set() and self.bursts < len(self.at_steps):
+            if (not self.session or (self.kind.__name__ == "StepBatch" and not self.sim_id)
+                    or self.step < self.at_steps[self.bursts]):
+                time.sleep(0.005)
                 continue
             forged = [self._forgery(self.step + k) for k in range(3)]
             for i in range(self.burst):
                 self.pub.publish(forged[i % 3])
             self.sent += self.burst
             self.bursts += 1
-            self.stop.wait(self.pause)
 
     def __enter__(self) -> Flood:
         self.thread.start()
