@@ -58,6 +58,20 @@ def node_executable(name: str) -> str:
     return str(path)
 
 
+def first_of_each_step(messages: list) -> list:
+    """The first recorded message of each step index, in record order (decoded records).
+
+    Over ROS a step not answered within resend_after (a loaded machine) is sent again and
+    answered again from the sim's cache: the recorder writes both copies, which must be
+    the same message (checked here); lockstep holds one distinct message per step.
+    """
+    first: dict[int, object] = {}
+    for msg in messages:
+        seen = first.setdefault(msg.step_index, msg)
+        assert repr(seen) == repr(msg), f"step {msg.step_index} recorded twice, differently"
+    return list(first.values())
+
+
 class Proc:
     """A child process whose output is collected on a thread (never blocks the test)."""
 

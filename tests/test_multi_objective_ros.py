@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import first_of_each_step, node_executable
 from test_ros_nodes import call_reset, read_progress, run_side_by_side
 
 pytestmark = pytest.mark.ros  # every test starts nodes or talks over DDS
@@ -64,7 +64,8 @@ def decoded_steps(run: Path) -> list:
 
     with open(run / f"{run.name}_0.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [m for *_, m in reader.iter_decoded_messages(topics=["/espo/sim/transitions"])]
+        return first_of_each_step(  # a step sent again over ROS is recorded twice
+            [m for *_, m in reader.iter_decoded_messages(topics=["/espo/sim/transitions"])])
 
 
 def step_batches(ros_node, ns: str, task: str, procs, count: int = 3):

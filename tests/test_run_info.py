@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import first_of_each_step, node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -242,7 +242,8 @@ def test_run_info_and_a_session_scoped_loss_report_in_another_namespace(
     stats = topics[f"{NS}/learner/stats"]
     assert [s.epoch for s in stats] == [0, 1, 2, 3]
     assert all(s.header.stamp.sec > 0 for s in stats)  # UpdateStats are stamped
-    steps = [s for s in topics[f"{NS}/sim/transitions"] if s.session_id == rogue.session]
+    steps = first_of_each_step([s for s in topics[f"{NS}/sim/transitions"]
+                                if s.session_id == rogue.session])
     assert len(steps) == stats[-1].total_env_steps // 4
 
     # With the run key every forged message is foreign; nothing of the run is missing.

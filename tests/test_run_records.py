@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import node_executable
+from conftest import first_of_each_step, node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -61,8 +61,8 @@ def test_every_message_decodes_to_what_was_published_with_zero_loss(recorded_run
     assert [s.epoch for s in stats] == [0, 1, 2]
     total = stats[-1].total_env_steps
     assert total == sum(s.samples_used for s in stats) == 3 * 480
-    steps = topics["/espo/sim/transitions"]
-    commands = topics["/espo/learner/command"]
+    steps = first_of_each_step(topics["/espo/sim/transitions"])
+    commands = first_of_each_step(topics["/espo/learner/command"])
     # Lockstep: one command and one answer per vector step, no gaps, nothing extra.
     assert len(steps) == len(commands) == total // 4
     assert [s.step_index for s in steps] == list(range(len(steps)))
@@ -85,7 +85,8 @@ def test_ros_and_inprocess_records_hold_the_same_data(recorded_runs):
         return (m.step_index, list(m.actions))
 
     for topic in ("/espo/sim/transitions", "/espo/learner/command"):
-        assert [payload(m) for m in ros[topic]] == [payload(m) for m in local[topic]], topic
+        assert [payload(m) for m in first_of_each_step(ros[topic])] == \
+            [payload(m) for m in local[topic]], topic
 
 
 def test_inprocess_record_has_the_bytes_and_channels_of_a_ros_record(recorded_runs):
@@ -116,13 +117,14 @@ def test_inprocess_record_has_the_bytes_and_channels_of_a_ros_record(recorded_ru
     ros, local = recorded_runs["ros"], recorded_runs["inprocess"]
     for topic, cls in (("/espo/learner/command", CommandBatch),
                        ("/espo/sim/transitions", StepBatch)):
-        theirs, ours = raw(ros, topic), raw(local, topic)
+        # A step sent again over ROS is recorded twice, the same bytes: counted once.
+        theirs, ours = list(dict.fromkeys(raw(ros, topic))), raw(local, topic)
         assert len(theirs) == len(ours) == 360, topic
         for a, b in zip(theirs, ours):
             a = outside_session(a, cls)[:len(b)]  # rclpy's buffer may have a longer tail
             assert len(a) == len(b) and all(b[i] == 0 for i in range(len(a)) if a[i] != b[i])
     stamps = {mode: [(m.header.stamp.sec, m.header.stamp.nanosec)
-                     for m in decoded(path)["/espo/sim/transitions"]]
+                     for m in first_of_each_step(decoded(path)["/espo/sim/transitions"])]
               for mode, path in recorded_runs.items()}
     assert stamps["ros"] == stamps["inprocess"]
 
@@ -178,8 +180,11 @@ def test_info_report_and_eval_read_both_modes_alike(recorded_runs, tmp_path):
     for mode, path in recorded_runs.items():
         info = espo("info", str(path))
         assert info.returncode == 0, info.stderr
-        assert "Topic: /espo/sim/transitions | Type: espo_msgs/msg/StepBatch | Count: 360" \
-            in info.stdout
+        # What the file holds: 360 steps, and over ROS any step sent again twice.
+        count = len(list(iter_messages(path, ["/espo/sim/transitions"])))
+        assert count >= 360 and (mode == "ros" or count == 360)
+        assert ("Topic: /espo/sim/transitions | Type: espo_msgs/msg/StepBatch | "
+                f"Count: {count}") in info.stdout
         assert f"espo / seed 0 ({mode})" in info.stdout and "Final EpCost" in info.stdout
     rep = espo("report", *map(str, recorded_runs.values()), "--out", str(tmp_path / "rep"))
     assert rep.returncode == 0, rep.stderr
@@ -309,3 +314,13 @@ def test_both_modes_record_the_run_info(recorded_runs):
         run = inspect(path).metadata["espo_run"]
         assert run["session_id"] == f"{session:016x}", mode
         assert run["learner_id"] == "/espo/learner_node"
+
+
+def test_a_step_recorded_twice_counts_once_and_only_when_it_is_the_same_message():
+    from types import SimpleNamespace as Msg
+
+    answers = [Msg(step_index=0, obs=[1.0]), Msg(step_index=1, obs=[2.0]),
+               Msg(step_index=1, obs=[2.0]), Msg(step_index=2, obs=[3.0])]
+    assert [m.obs for m in first_of_each_step(answers)] == [[1.0], [2.0], [3.0]]
+    with pytest.raises(AssertionError, match="step 1 recorded twice, differently"):
+        first_of_each_step([*answers, Msg(step_index=1, obs=[9.0])])
