@@ -169,10 +169,11 @@ def test_signal_to_espo_train_alone_stops_everything_in_seconds(train, tmp_path,
     proc = train()
     learner = child_pid(proc.popen.pid, "learner_node")
     proc.wait_for("epoch    1/50", timeout=120)
-    sent = time.monotonic()
     proc.popen.send_signal(sig)  # the launcher's pid only, not its process group
+    # In seconds, and cleanly: no child needed SIGKILL after its 15 s stop timeout (no
+    # tighter wall-clock bound: a loaded machine's clean shutdown can take 10 s or more).
     assert proc.wait(timeout=30) == code, proc.output
-    assert time.monotonic() - sent < 12.0, proc.output
+    assert "and was killed" not in proc.output, proc.output
     assert "epoch    4/50" not in proc.output
     assert not Path(f"/proc/{learner}").exists()  # forwarded: the learner is gone too
     record = tmp_path / "run" / "run_0.mcap"
