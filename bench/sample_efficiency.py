@@ -670,6 +670,9 @@ def paired_differences(A: dict[str, Any], other: str, key: str) -> dict[str, lis
     first update is the same rollout), and on Hopper the seeds spread more than the
     algorithms do, so the difference at one seed is the sharper test.
     """
+    for algo in ("espo", other):
+        if len(set(A[algo]["seeds"])) != len(A[algo]["seeds"]):
+            raise ValueError(f"{algo} has a seed twice: {A[algo]['seeds']}")
     espo = dict(zip(A["espo"]["seeds"], A["espo"][key]))
     base = dict(zip(A[other]["seeds"], A[other][key]))
     seeds = [s for s in espo if s in base and espo[s] is not None and base[s] is not None
@@ -1185,15 +1188,18 @@ def _finals_section(t: dict[str, Any]) -> list[str]:
 
 
 def _paired_cell(d: dict[str, list], spec: str, better: str, unit: float = 1.0,
-                 suffix: str = "") -> str:
+                 suffix: str = "", row_seeds: list | None = None) -> str:
     """'-395 / +22 / -25 (mean -133 ± 191; ESPO higher at 1 of 3)' for one comparison,
-    each value divided by ``unit`` and followed by ``suffix`` (samples in thousands: k)."""
+    each value divided by ``unit`` and followed by ``suffix`` (samples in thousands: k);
+    the seeds are named when they are not the row's (a value missing at one of them)."""
     diffs = d["differences"]
     if not diffs:
         return "n/a"
     wins = sum(1 for v in diffs if (v > 0 if better == "higher" else v < 0))
     m, sd = ms(diffs)
-    return (" / ".join(format(v / unit, "+" + spec) + suffix for v in diffs)
+    seeds = ("" if row_seeds is None or d["seeds"] == row_seeds
+             else f"seeds {', '.join(str(s) for s in d['seeds'])}: ")
+    return (seeds + " / ".join(format(v / unit, "+" + spec) + suffix for v in diffs)
             + f" (mean {format(m / unit, '+' + spec)}{suffix} ± {fmt(sd / unit, spec)}"
             f"{suffix}; ESPO {better} at {wins} of {len(diffs)})")
 
@@ -1204,16 +1210,20 @@ def _paired_section(t: dict[str, Any]) -> list[str]:
         return []
     rows = []
     for other, p in t["paired"].items():
-        rows.append([other, ", ".join(str(s) for s in p["final_ep_ret"]["seeds"]),
+        row_seeds = p["final_ep_ret"]["seeds"]
+        rows.append([other, ", ".join(str(s) for s in row_seeds),
                      _paired_cell(p["final_ep_ret"], ".0f", "higher"),
-                     _paired_cell(p["final_ep_cost"], ".1f", "lower"),
-                     _paired_cell(p["total_env_steps"], ".0f", "lower", 1e3, "k"),
-                     _paired_cell(p["wall_time_s"], ".0f", "lower")])
+                     _paired_cell(p["final_ep_cost"], ".1f", "lower", row_seeds=row_seeds),
+                     _paired_cell(p["total_env_steps"], ".0f", "lower", 1e3, "k",
+                                  row_seeds),
+                     _paired_cell(p["wall_time_s"], ".0f", "lower", row_seeds=row_seeds)])
     text = ("ESPO's value minus the other algorithm's at the same seed, seed by seed, then "
             "the mean ± std of those differences and at how many seeds ESPO came out ahead. "
             "A seed fixes the initial weights and the envs' seeds, so this takes out the "
-            "spread between seeds that the means ± std above carry; a difference whose "
-            "sign changes from seed to seed is not resolved by these seeds.\n")
+            "part of the spread between seeds that the algorithms share (a seed that goes "
+            "badly for both); a difference whose sign changes from seed to seed is not "
+            "resolved by these seeds. Wall time also depends on the run trained beside "
+            "each.\n")
     return ["### ESPO against each algorithm at the same seed (paired differences)\n", text,
             table(["other", "seeds", "final EpRet", "final EpCost", "samples",
                    "wall time [s]"], rows)]

@@ -63,7 +63,8 @@ def first_of_each_step(messages: list) -> list:
 
     Over ROS a step not answered within resend_after (a loaded machine) is sent again and
     answered again from the sim's cache: the recorder writes both copies, which must be
-    the same message (checked here); lockstep holds one distinct message per step.
+    the same message (checked here); lockstep holds one distinct message per step. How
+    many copies there may be is the caller's to check (the sim's "answered again").
     """
     first: dict[int, object] = {}
     for msg in messages:
@@ -115,6 +116,7 @@ class Proc:
             except subprocess.TimeoutExpired:
                 self.popen.kill()
                 self.popen.wait(timeout=5)
+        self._reader.join(timeout=5)  # its last lines (a node's exit report) read too
 
 
 def call_service(client, request, timeout: float = 30.0, what: str | None = None,

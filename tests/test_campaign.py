@@ -252,6 +252,12 @@ def test_espo_is_compared_with_each_algorithm_at_the_same_seed_only():
     assert se._paired_cell(ret, ".0f", "higher").endswith("ESPO higher at 0 of 2)")
     assert se._paired_cell(cost, ".1f", "lower") == \
         "-4.0 / -6.0 (mean -5.0 ± 1.0; ESPO lower at 2 of 2)"
+    # A cell paired over other seeds than its row's names them.
+    assert se._paired_cell(se.paired_differences(A, "cup", "final_ep_cost"), ".1f", "lower",
+                           row_seeds=[0, 2]).startswith("seeds 0, 1, 2: +6.0 / +4.0 / -6.0")
+    with pytest.raises(ValueError, match="cup has a seed twice"):
+        se.paired_differences({**A, "cup": {**A["cup"], "seeds": [0, 0, 2]}}, "cup",
+                              "final_ep_ret")
     samples = {"seeds": [0, 1], "differences": [-120_000.0, -150_000.0]}
     assert se._paired_cell(samples, ".0f", "lower", 1e3, "k") == \
         "-120k / -150k (mean -135k ± 15k; ESPO lower at 2 of 2)"

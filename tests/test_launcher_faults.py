@@ -171,8 +171,8 @@ def test_signal_to_espo_train_alone_stops_everything_in_seconds(train, tmp_path,
     proc.wait_for("epoch    1/50", timeout=120)
     proc.popen.send_signal(sig)  # the launcher's pid only, not its process group
     # In seconds, and cleanly: no child needed SIGKILL after its 15 s stop timeout (no
-    # tighter wall-clock bound: a loaded machine's clean shutdown can take 10 s or more).
-    assert proc.wait(timeout=30) == code, proc.output
+    # tighter wall-clock bound: a loaded machine's clean shutdown took 14 s once).
+    assert proc.wait(timeout=60) == code, proc.output  # 2 stop timeouts of 15 s, and more
     assert "and was killed" not in proc.output, proc.output
     assert "epoch    4/50" not in proc.output
     assert not Path(f"/proc/{learner}").exists()  # forwarded: the learner is gone too

@@ -7,9 +7,11 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace as Msg
 
 import pytest
 import yaml
+from conftest import first_of_each_step
 from mcap.reader import make_reader
 from mcap.records import Footer
 from mcap.stream_reader import StreamReader
@@ -498,3 +500,11 @@ def test_module_is_ros_free() -> None:
     code = ("import sys, espo_ros.record.writer, espo_ros.record.reader; "
             "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
+
+
+def test_a_step_recorded_twice_counts_once_and_only_when_it_is_the_same_message():
+    answers = [Msg(step_index=0, obs=[1.0]), Msg(step_index=1, obs=[2.0]),
+               Msg(step_index=1, obs=[2.0]), Msg(step_index=2, obs=[3.0])]
+    assert [m.obs for m in first_of_each_step(answers)] == [[1.0], [2.0], [3.0]]
+    with pytest.raises(AssertionError, match="step 1 recorded twice, differently"):
+        first_of_each_step([*answers, Msg(step_index=1, obs=[9.0])])

@@ -177,13 +177,17 @@ def test_bad_commands_are_rejected_and_sim_keeps_serving(procs, ros_node, tmp_pa
     ]
     for msg in bad:
         pub.publish(msg)
-    deadline = time.monotonic() + 20
-    while len(diagnostics) < 5 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    with lock:
+    def distinct() -> list[str]:
         # A reset answered after resend_after is asked again (call_reset) and refused again
         # with the same message: the same refusal twice in a row counts once.
-        seen = [m for i, m in enumerate(diagnostics) if i == 0 or m != diagnostics[i - 1]]
+        with lock:
+            return [m for i, m in enumerate(diagnostics) if i == 0 or m != diagnostics[i - 1]]
+
+    deadline = time.monotonic() + 20
+    while len(distinct()) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    seen = distinct()
+    with lock:
         assert len(seen) == 5, diagnostics
         assert "seed -1 is invalid" in seen[0]
         assert "wrong step index 7: expected 0" in seen[1]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import subprocess
@@ -43,6 +44,16 @@ def recorded_runs(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+def answered_again(run_dir: Path) -> int:
+    """The answers a ROS-mode run's sim sent again from its cache (its exit report in the
+    run folder's sim0.log; no report: none). An in-process run has no sim log: 0."""
+    log = run_dir / "sim0.log"
+    if not log.exists():
+        return 0
+    found = re.search(r"commands answered again: (\d+)", log.read_text())
+    return int(found.group(1)) if found else 0
+
+
 def decoded(path: Path) -> dict[str, list]:
     """Every message decoded by mcap_ros2 (an implementation independent of rclpy)."""
     per_topic: dict[str, list] = {}
@@ -63,6 +74,12 @@ def test_every_message_decodes_to_what_was_published_with_zero_loss(recorded_run
     assert total == sum(s.samples_used for s in stats) == 3 * 480
     steps = first_of_each_step(topics["/espo/sim/transitions"])
     commands = first_of_each_step(topics["/espo/learner/command"])
+    # A step sent again is answered again (ROS only): exactly the sim's count of those.
+    again = answered_again(path.parent)
+    assert len(topics["/espo/sim/transitions"]) - len(steps) == again
+    assert len(topics["/espo/learner/command"]) - len(commands) >= again
+    if mode == "inprocess":
+        assert again == 0 and len(topics["/espo/learner/command"]) == len(commands)
     # Lockstep: one command and one answer per vector step, no gaps, nothing extra.
     assert len(steps) == len(commands) == total // 4
     assert [s.step_index for s in steps] == list(range(len(steps)))
@@ -180,9 +197,8 @@ def test_info_report_and_eval_read_both_modes_alike(recorded_runs, tmp_path):
     for mode, path in recorded_runs.items():
         info = espo("info", str(path))
         assert info.returncode == 0, info.stderr
-        # What the file holds: 360 steps, and over ROS any step sent again twice.
-        count = len(list(iter_messages(path, ["/espo/sim/transitions"])))
-        assert count >= 360 and (mode == "ros" or count == 360)
+        # 360 steps, and over ROS each answer the sim sent again (0 unless loaded).
+        count = 360 + answered_again(path.parent)
         assert ("Topic: /espo/sim/transitions | Type: espo_msgs/msg/StepBatch | "
                 f"Count: {count}") in info.stdout
         assert f"espo / seed 0 ({mode})" in info.stdout and "Final EpCost" in info.stdout
@@ -315,12 +331,3 @@ def test_both_modes_record_the_run_info(recorded_runs):
         assert run["session_id"] == f"{session:016x}", mode
         assert run["learner_id"] == "/espo/learner_node"
 
-
-def test_a_step_recorded_twice_counts_once_and_only_when_it_is_the_same_message():
-    from types import SimpleNamespace as Msg
-
-    answers = [Msg(step_index=0, obs=[1.0]), Msg(step_index=1, obs=[2.0]),
-               Msg(step_index=1, obs=[2.0]), Msg(step_index=2, obs=[3.0])]
-    assert [m.obs for m in first_of_each_step(answers)] == [[1.0], [2.0], [3.0]]
-    with pytest.raises(AssertionError, match="step 1 recorded twice, differently"):
-        first_of_each_step([*answers, Msg(step_index=1, obs=[9.0])])

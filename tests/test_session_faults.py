@@ -27,6 +27,7 @@ pytestmark = pytest.mark.ros
 
 RESENT = re.compile(r"commands sent again: (\d+)")
 ANSWERED_AGAIN = re.compile(r"commands answered again: (\d+)")
+EARLIER = re.compile(r"answers to earlier steps dropped: (\d+)")
 SIM_REJECTED = re.compile(r"rejected messages: (\d+)")
 
 
@@ -62,8 +63,8 @@ class Flood:
     """Bursts of forged messages into one topic of a run in ``ns``, sniffing its session.
 
     The forgeries carry the run's session, sim id and the step in flight (DDS carries them in
-    the clear) and a random MAC: the costliest kind to reject, so the receiver falls behind
-    and its depth-1000 reader queue drops messages, the run's own among them.
+    the clear) and a random MAC: the costliest kind to reject, so a slow receiver falls
+    behind and its depth-1000 reader queue may drop messages, the run's own among them.
 
     A burst starts once the run's step index reaches each of ``at_steps`` (by default one in
     each of the two updates' rollouts of 120 steps), not on a timer: a fast machine's run
@@ -171,11 +172,13 @@ def test_a_sim_paused_mid_rollout_is_sent_the_command_again_and_answers_it_once(
     ns = "/t_paused"
     the_sim = sim(procs, ns, key)
     paused = threading.Event()
+    paused_after: list[int] = []
 
     def pause_once(msg) -> None:  # an answer well inside the first rollout: more follow
         if msg.step_index >= 20 and not paused.is_set():
             paused.set()
             the_sim.popen.send_signal(signal.SIGSTOP)
+            paused_after.append(msg.step_index)
 
     ros_node.create_subscription(StepBatch, f"{ns}/sim/transitions", pause_once, STEP_QOS)
     run = learner(procs, ns, tmp_path / "run", key)
@@ -189,7 +192,10 @@ def test_a_sim_paused_mid_rollout_is_sent_the_command_again_and_answers_it_once(
         the_sim.popen.send_signal(signal.SIGCONT)
     assert run.wait(timeout=300) == 0, run.output
     assert rows(tmp_path / "run" / "progress.csv") == reference
+    # Paused mid-rollout (of the first update's 120 steps), not by chance in an update.
+    assert paused_after[0] < 100, paused_after
     assert count(RESENT, run.output) >= 2  # 2 s paused: sent again at least every 0.5 s
+    assert count(EARLIER, run.output) >= 1  # the repeats' answers: dropped
     the_sim.stop()
     assert count(ANSWERED_AGAIN, the_sim.output) >= 1  # the repeats: answered, not stepped
 
