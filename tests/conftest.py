@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import subprocess
 import sys
 import threading
@@ -56,6 +57,10 @@ def node_executable(name: str) -> str:
     path = Path(sys.prefix) / "lib" / "espo_ros" / name
     assert path.exists(), f"{path} missing: run `make setup`"
     return str(path)
+
+
+# A sim's exit report (sim_node.destroy_node): the repeated commands it answered from its cache.
+ANSWERED_AGAIN = re.compile(r"commands answered again: (\d+)")
 
 
 def first_of_each_step(messages: list) -> list:

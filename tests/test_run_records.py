@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import signal
 import subprocess
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import first_of_each_step, node_executable
+from conftest import ANSWERED_AGAIN, first_of_each_step, node_executable
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -50,7 +49,7 @@ def answered_again(run_dir: Path) -> int:
     log = run_dir / "sim0.log"
     if not log.exists():
         return 0
-    found = re.search(r"commands answered again: (\d+)", log.read_text())
+    found = ANSWERED_AGAIN.search(log.read_text())
     return int(found.group(1)) if found else 0
 
 

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import ANSWERED_AGAIN, node_executable
 from test_hostile_peers import SETTINGS, rows
 
 from espo_ros.protocol import write_key_file
@@ -26,7 +26,6 @@ from espo_ros.protocol import write_key_file
 pytestmark = pytest.mark.ros
 
 RESENT = re.compile(r"commands sent again: (\d+)")
-ANSWERED_AGAIN = re.compile(r"commands answered again: (\d+)")
 EARLIER = re.compile(r"answers to earlier steps dropped: (\d+)")
 SIM_REJECTED = re.compile(r"rejected messages: (\d+)")
 
