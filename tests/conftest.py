@@ -18,6 +18,20 @@ from espo_ros.run import domain as dom
 REPO = Path(__file__).resolve().parent.parent
 
 
+def _worker() -> tuple[int, int]:
+    """(index, count) of this pytest-xdist worker; (0, 1) without xdist."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", ... only in a worker
+    if not worker:
+        return 0, 1
+    return int(worker[2:]), int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
+
+
+def _user_domain() -> str | None:
+    """The ROS_DOMAIN_ID the user set (not the controller's pick passed on to workers)."""
+    given = os.environ.get("ROS_DOMAIN_ID")
+    return given if given and given != os.environ.get(PICKED) else None
+
+
 def _session_domain() -> str:
     """This test process's ROS domain: ROS_DOMAIN_ID if the user set it, else a free one.
 
@@ -26,12 +40,10 @@ def _session_domain() -> str:
     ROS_DOMAIN_ID=D the user set gives D + i). The controller's own pick reaches the workers
     through the environment, so PICKED marks it to tell it apart from the user's.
     """
-    given = os.environ.get("ROS_DOMAIN_ID")
-    worker = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", ... only in a worker
-    index = int(worker[2:]) if worker else 0
-    if given and given != os.environ.get(PICKED):
+    index, count = _worker()
+    given = _user_domain()
+    if given:
         return str(int(given) + index)
-    count = int(os.environ["PYTEST_XDIST_WORKER_COUNT"]) if worker else 1
     candidates = [d for d in dom.AUTO_DOMAINS if d % count == index]
     random.SystemRandom().shuffle(candidates)
     ports = dom.bound_udp_ports() or set()  # unreadable: the first at random, unchecked
@@ -42,6 +54,7 @@ def _session_domain() -> str:
 
 # Before anything imports rclpy: a domain of this run's own, nothing leaves the machine.
 PICKED = "ESPO_TEST_PICKED_DOMAIN"
+_USER_DOMAIN = _user_domain()
 os.environ["ROS_DOMAIN_ID"] = _session_domain()
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
@@ -50,6 +63,30 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # Workers share the cores: one torch intra-op thread each (as every run sets it,
     # torch_threads), not one per core in each, which spin-waits on a busy machine.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def other_workers_domains() -> list[int]:
+    """The domains the other xdist workers' sessions may be in (none without xdist)."""
+    index, count = _worker()
+    if _USER_DOMAIN:
+        return [int(_USER_DOMAIN) + i for i in range(count) if i != index]
+    return [d for d in dom.AUTO_DOMAINS if d % count != index]
+
+
+@pytest.fixture
+def launcher_picks_the_domain(monkeypatch):
+    """`espo train` in a domain the launcher picks itself (ROS_DOMAIN_ID unset).
+
+    Its pick sees a domain as taken only while a participant or another launcher is in it,
+    and another xdist worker's session domain is empty between that worker's runs: a pick
+    made then collided with the worker's next run (a clean-clone CI run saw it). So for the
+    test's duration the other workers' domains are leased here, as a launcher leases its own.
+    """
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    leases = [lease for d in other_workers_domains() if (lease := dom.bind_lease(d))]
+    yield
+    for lease in leases:
+        lease.close()
 
 
 def node_executable(name: str) -> str:

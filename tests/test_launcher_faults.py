@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import Proc, node_executable
+from conftest import Proc, node_executable, other_workers_domains
 
 from espo_ros.contract import (
     EXIT_INTERRUPTED,
@@ -41,9 +41,8 @@ RECOVER = re.compile(r"espo recover (\S+\.mcap) -o FIXED\.mcap")
 
 
 @pytest.fixture
-def train(procs, monkeypatch, tmp_path):
+def train(procs, launcher_picks_the_domain, tmp_path):
     """`espo train` in a domain the launcher picks itself (not this session's)."""
-    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
 
     def start(*extra: str) -> Proc:
         return procs([sys.executable, "-m", "espo_ros.cli", "train", *TINY, "--out",
@@ -140,8 +139,8 @@ def test_recorder_out_of_disk_says_so_and_exits_non_zero(train, tmp_path):
 
 
 @pytest.mark.slow
-def test_hung_recorder_is_detected_by_its_heartbeat(procs, monkeypatch, tmp_path):
-    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+def test_hung_recorder_is_detected_by_its_heartbeat(procs, launcher_picks_the_domain,
+                                                    tmp_path):
     script = ("import sys; from espo_ros.config import build_config; "
               "from espo_ros.run.launcher import launch_training; "
               "cfg = build_config(None, None, dict(epochs=50, steps_per_epoch=200, "
@@ -233,6 +232,19 @@ def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs
     assert inspect(out).metadata[RECORDING_REPORT][f"{ns}/sim/transitions"]
 
 
+def test_a_launchers_pick_in_a_test_never_lands_in_another_workers_domain(
+        launcher_picks_the_domain):
+    # Under `make test` (xdist, 2 workers) half the domains are the other worker's; 20 picks
+    # held at once cover 40% of this worker's.
+    theirs = set(other_workers_domains())
+    picks = [dom.choose_domain(None) for _ in range(20)]
+    try:
+        assert not theirs & {pick.domain for pick in picks}
+    finally:
+        for pick in picks:
+            pick.release()
+
+
 def test_domain_probe_sees_a_real_participant_and_leases_its_pick(ros_node, monkeypatch):
     busy = int(os.environ["ROS_DOMAIN_ID"])  # this session's domain: ros_node is in it
     ports = dom.bound_udp_ports()
@@ -242,7 +254,9 @@ def test_domain_probe_sees_a_real_participant_and_leases_its_pick(ros_node, monk
         assert given.domain == busy and f"ROS_DOMAIN_ID={busy} (set by you)" in given.warning
     finally:
         given.release()
-    free = [d for d in range(1, 101) if d != busy and not dom.busy_ports(d, ports)][:2]
+    theirs = set(other_workers_domains())  # never lease another worker's, even briefly
+    free = [d for d in range(1, 101)
+            if d != busy and d not in theirs and not dom.busy_ports(d, ports)][:2]
     monkeypatch.setattr(dom, "AUTO_DOMAINS", [busy, *free])
     first = dom.choose_domain(None)
     second = dom.choose_domain(None)  # a second launcher at the same moment

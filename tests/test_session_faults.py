@@ -318,9 +318,8 @@ def test_two_runs_in_one_domain_in_two_namespaces_are_as_alone(procs, reference,
 
 
 @pytest.mark.slow
-def test_espo_train_twice_at_once_picks_two_domains(procs, monkeypatch, reference,
-                                                    tmp_path) -> None:
-    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+def test_espo_train_twice_at_once_picks_two_domains(procs, launcher_picks_the_domain,
+                                                    reference, tmp_path) -> None:
     runs = [procs([sys.executable, "-m", "espo_ros.cli", "train", "--no-record", "--epochs",
                    "2", "--steps-per-epoch", "800", "--num-envs", "4", "--set",
                    "critic_iters=2", "--out", str(tmp_path / f"run{k}")]) for k in (0, 1)]

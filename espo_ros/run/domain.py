@@ -55,7 +55,7 @@ def busy_ports(domain: int, ports: set[int], ignore: int | None = None) -> list[
     return sorted(p for p in ports if p in domain_ports(domain) and p != ignore)
 
 
-def _bind_lease(domain: int) -> socket.socket | None:
+def bind_lease(domain: int) -> socket.socket | None:
     """The lease of ``domain`` for this process, or None if another launcher holds it."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -104,7 +104,7 @@ def choose_domain(given: str | None, discovery_range: str | None = None,
     ports = bound_udp_ports()
     if given:
         domain = parse_domain(given)
-        lease = _bind_lease(domain)
+        lease = bind_lease(domain)
         if ports is None:
             return DomainChoice(domain, lease, f"espo: warning: cannot read {UDP_TABLES[0]}; "
                                 f"ROS_DOMAIN_ID={domain} was not checked for other "
@@ -122,13 +122,13 @@ def choose_domain(given: str | None, discovery_range: str | None = None,
     candidates = list(AUTO_DOMAINS)
     (rng or random.SystemRandom()).shuffle(candidates)
     if ports is None:
-        return DomainChoice(candidates[0], _bind_lease(candidates[0]),
+        return DomainChoice(candidates[0], bind_lease(candidates[0]),
                             f"espo: warning: cannot read {UDP_TABLES[0]}; ROS_DOMAIN_ID="
                             f"{candidates[0]} was picked at random, unchecked")
     for domain in candidates:
         if busy_ports(domain, ports):
             continue
-        lease = _bind_lease(domain)
+        lease = bind_lease(domain)
         if lease is None:
             continue
         # Bound first, checked again: a participant that started since the first read.
