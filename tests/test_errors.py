@@ -31,7 +31,7 @@ from espo_ros.config import CONFIG_FIELDS
 from espo_ros.config_ranges import RANGES
 from espo_ros.contract import EXIT_USAGE
 from espo_ros.envs.tasks import TASKS
-from espo_ros.record.reader import inspect
+from espo_ros.record.reader import RecordError, inspect
 from espo_ros.run import inprocess, launcher
 
 FAST = settings(database=None, deadline=None, max_examples=150,
@@ -332,6 +332,29 @@ def test_a_damaged_schema_in_the_summary_is_refused_in_one_line(record: Path) ->
         assert [p.name for p in cwd.iterdir()] == ["in.mcap"]
         code, out, err = espo("info", "in.mcap")  # what it can read, and why not the rest
         assert code == 0 and "Traceback" not in out + err and "the record is damaged" in out
+
+
+def test_a_damaged_policy_schema_in_the_summary_is_refused_in_one_line(record: Path,
+                                                                      capfd) -> None:
+    """Found by test_a_damaged_record_is_used_or_refused_never_a_traceback in a clean-clone
+    CI run: '/' ^ 1 is '.', and mcap_ros2's rosidl parser printed 'builtin_interfaces.Time'
+    as an invalid name to stderr before it raised: two lines. Eval and the policy node."""
+    from espo_ros.deploy.policy import read_policy  # torch: only when this test runs
+
+    data = bytearray(record.read_bytes())
+    schema = data.rindex(b"PolicyCheckpoint")  # the summary's Schema record: name, then text
+    at = data.index(b"builtin_interfaces/Time stamp", schema) + len("builtin_interfaces")
+    data[at] ^= 1  # '/' -> '.'
+    with in_empty_dir() as cwd:
+        (cwd / "in.mcap").write_bytes(bytes(data))
+        code, out, err = espo("eval", "in.mcap", "--episodes", "1")
+        assert_one_line_error(code, out, err, "in.mcap")
+        assert "is damaged" in err and "builtin_interfaces.Time" in err, err
+        assert [p.name for p in cwd.iterdir()] == ["in.mcap"]
+        capfd.readouterr()
+        with pytest.raises(RecordError, match="in.mcap is damaged .*builtin_interfaces.Time"):
+            read_policy(cwd / "in.mcap")
+        assert capfd.readouterr().err == ""
 
 
 # ------------------------------------------------------------------ node parameters

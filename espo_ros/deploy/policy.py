@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint, load_checkpoint
 from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer
@@ -24,7 +23,7 @@ from espo_ros.config import TrainConfig
 from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.tasks import make_safe_env
 from espo_ros.record.bag import resolve_record
-from espo_ros.record.reader import RecordError, require_complete
+from espo_ros.record.reader import QuietDecoderFactory, RecordError, require_complete
 from espo_ros.run.evaluate import stored_config
 
 LAST = -1
@@ -39,7 +38,8 @@ def _record_policy(path: Path, epoch: int) -> tuple[dict[str, torch.Tensor], dic
     try:
         with open(path, "rb") as f:
             # CRCs checked: a damaged chunk is an error, never a policy decoded from garbage.
-            reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+            reader = make_reader(f, validate_crcs=True,
+                                 decoder_factories=[QuietDecoderFactory()])
             for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
                                                                    log_time_order=True):
                 epochs.append(int(msg.epoch))

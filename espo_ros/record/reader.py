@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -22,9 +24,23 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.record.rosbag2 import ROSBAG2_METADATA_NAME
 from espo_ros.record.writer import RunRecorder
+
+
+class QuietDecoderFactory(DecoderFactory):
+    """mcap_ros2's decoder factory without its parser's own print.
+
+    A schema that does not parse (summary schemas carry no CRC, so a damaged record can hold
+    one) makes mcap_ros2's vendored rosidl parser print the line it failed on to stderr and
+    then raise. The raise is what a caller reports, in one line; the print would be a second.
+    """
+
+    def decoder_for(self, message_encoding, schema):  # noqa: ANN001 - the base's signature
+        with contextlib.redirect_stderr(io.StringIO()):
+            return super().decoder_for(message_encoding, schema)
 
 
 class RecordError(ValueError):

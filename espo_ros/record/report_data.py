@@ -10,8 +10,6 @@ from the ``espo_run`` metadata): no list of metrics is kept here.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -21,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.contract import (
     COST,
@@ -37,7 +34,7 @@ from espo_ros.contract import (
 )
 from espo_ros.record.bag import record_name
 from espo_ros.record.fields import MODE_METRIC, SAMPLE_TIMING_METRIC, STATS_FIELD_METRICS
-from espo_ros.record.reader import McapInfo, inspect
+from espo_ros.record.reader import McapInfo, QuietDecoderFactory, inspect
 
 STATS_TYPE = UPDATE_STATS_TYPE
 STATS_TOPIC = in_namespace(DEFAULT_NAMESPACE, LEARNER_STATS)
@@ -201,10 +198,10 @@ def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
     path = Path(path)
     topic, meta = _check_recording(path, topic)
     rows: list[Row] = []
-    # The summary's schemas have no CRC: a damaged one fails in the (vendored, printing)
-    # rosidl parser, which is a damaged record, not a crash.
-    with path.open("rb") as f, contextlib.redirect_stderr(io.StringIO()):
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    # The summary's schemas have no CRC: a damaged one fails in the rosidl parser (quiet
+    # here), which is a damaged record, not a crash.
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[QuietDecoderFactory()])
         try:
             for _, _, _, msg in reader.iter_decoded_messages(topics=[topic],
                                                              log_time_order=True):

@@ -22,13 +22,12 @@ import rclpy
 import yaml
 from mcap.reader import make_reader
 from mcap.records import Schema
-from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from espo_ros.contract import DEEP_HISTORY
 from espo_ros.record.definitions import DefinitionNotFoundError, ros2_definition_text
-from espo_ros.record.reader import RecordError, require_complete
+from espo_ros.record.reader import QuietDecoderFactory, RecordError, require_complete
 from espo_ros.ros.qos import message_class
 
 
@@ -84,7 +83,7 @@ def upgrader(schema: Schema) -> Callable[[bytes], Any] | None:
         return None  # no .msg text here (a type of a ROS install): publish as recorded
     if schema.encoding != "ros2msg" or schema.data.decode(errors="replace") == current:
         return None
-    decode, cls = DecoderFactory().decoder_for("cdr", schema), message_class(schema.name)
+    decode, cls = QuietDecoderFactory().decoder_for("cdr", schema), message_class(schema.name)
     return lambda data: _as_message(cls, decode(data))
 
 

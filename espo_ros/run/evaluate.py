@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint
 from espo_ros.algo.networks import GaussianPolicy, RunningNormalizer
@@ -20,7 +19,7 @@ from espo_ros.config import ConfigError, TrainConfig, build_config
 from espo_ros.config_ranges import SEED_LIMIT
 from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.record.reader import RecordError, require_complete
+from espo_ros.record.reader import QuietDecoderFactory, RecordError, require_complete
 
 
 def last_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
@@ -30,7 +29,8 @@ def last_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
     try:
         with open(path, "rb") as f:
             # CRCs checked: a damaged chunk is an error, never a policy decoded from garbage.
-            reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+            reader = make_reader(f, validate_crcs=True,
+                                 decoder_factories=[QuietDecoderFactory()])
             for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
                                                                    log_time_order=True):
                 data, topic = bytes(msg.data), channel.topic
