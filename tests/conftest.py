@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import re
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -55,7 +57,7 @@ def _session_domain() -> str:
 # Before anything imports rclpy: a domain of this run's own, nothing leaves the machine.
 PICKED = "ESPO_TEST_PICKED_DOMAIN"
 _USER_DOMAIN = _user_domain()
-os.environ["ROS_DOMAIN_ID"] = _session_domain()
+SESSION_DOMAIN = os.environ["ROS_DOMAIN_ID"] = _session_domain()
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ["PYTHONUNBUFFERED"] = "1"
@@ -65,28 +67,80 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def _domains_dir() -> Path:
+    """Where this test run's workers write their session domains (one file each)."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID", f"serial-{os.getpid()}")
+    return Path(tempfile.gettempdir()) / f"espo-test-domains-{run}"
+
+
+def _publish_session_domain() -> None:
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        _domains_dir().mkdir(exist_ok=True)
+        (_domains_dir() / os.environ["PYTEST_XDIST_WORKER"]).write_text(SESSION_DOMAIN)
+
+
+_publish_session_domain()
+
+
+def pytest_unconfigure(config) -> None:  # noqa: ARG001 - pytest's hook signature
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        (_domains_dir() / os.environ["PYTEST_XDIST_WORKER"]).unlink(missing_ok=True)
+
+
 def other_workers_domains() -> list[int]:
-    """The domains the other xdist workers' sessions may be in (none without xdist)."""
+    """The session domains of the other xdist workers of this run (none without xdist)."""
     index, count = _worker()
+    if count == 1:
+        return []
     if _USER_DOMAIN:
         return [int(_USER_DOMAIN) + i for i in range(count) if i != index]
-    return [d for d in dom.AUTO_DOMAINS if d % count != index]
+    mine = os.environ.get("PYTEST_XDIST_WORKER")
+    return sorted({int(f.read_text()) for f in _domains_dir().glob("gw*")
+                   if f.name != mine and f.read_text().isdigit()})
+
+
+@contextlib.contextmanager
+def other_workers_domains_leased():
+    """While inside: the other workers' session domains are leased here, as a launcher leases
+    its pick, so that a launcher picking its own domain (ROS_DOMAIN_ID unset) skips them.
+
+    Its pick sees a domain as taken only while a participant or a lease is in it, and another
+    worker's session domain is empty between that worker's runs: a pick made then collided
+    with the worker's next run (a clean-clone CI run saw it). Only those domains are leased,
+    never a whole share of them: two workers inside at once would leave no free domain. A
+    lease the worker's own run holds right now is taken as soon as that run lets it go.
+    """
+    wanted, held = set(other_workers_domains()), {}
+    done = threading.Event()
+
+    def take_free() -> None:
+        for d in wanted - held.keys():
+            if (lease := dom.bind_lease(d)) is not None:
+                held[d] = lease
+
+    def take() -> None:
+        while held.keys() != wanted and not done.wait(0.05):
+            take_free()
+
+    take_free()  # before the test starts anything
+    take_thread = threading.Thread(target=take, daemon=True)
+    take_thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        take_thread.join(timeout=5)
+        for lease in held.values():
+            lease.close()
 
 
 @pytest.fixture
 def launcher_picks_the_domain(monkeypatch):
-    """`espo train` in a domain the launcher picks itself (ROS_DOMAIN_ID unset).
-
-    Its pick sees a domain as taken only while a participant or another launcher is in it,
-    and another xdist worker's session domain is empty between that worker's runs: a pick
-    made then collided with the worker's next run (a clean-clone CI run saw it). So for the
-    test's duration the other workers' domains are leased here, as a launcher leases its own.
-    """
+    """`espo train` in a domain the launcher picks itself (ROS_DOMAIN_ID unset), never in
+    another worker's session domain (other_workers_domains_leased)."""
     monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
-    leases = [lease for d in other_workers_domains() if (lease := dom.bind_lease(d))]
-    yield
-    for lease in leases:
-        lease.close()
+    with other_workers_domains_leased():
+        yield
 
 
 def node_executable(name: str) -> str:

@@ -232,17 +232,30 @@ def test_nodes_exit_0_on_sigint_and_recorder_finishes_through_more_signals(procs
     assert inspect(out).metadata[RECORDING_REPORT][f"{ns}/sim/transitions"]
 
 
-def test_a_launchers_pick_in_a_test_never_lands_in_another_workers_domain(
-        launcher_picks_the_domain):
-    # Under `make test` (xdist, 2 workers) half the domains are the other worker's; 20 picks
-    # held at once cover 40% of this worker's.
-    theirs = set(other_workers_domains())
-    picks = [dom.choose_domain(None) for _ in range(20)]
+def test_a_launchers_pick_in_a_test_never_lands_in_another_workers_domain(monkeypatch):
+    # A worker "gw99" of this run in a free domain, as its conftest would publish it: while
+    # leased, a launcher whose only candidate is that domain finds none; after, it gets it.
+    import conftest
+
+    ports = dom.bound_udp_ports() or set()
+    theirs = next(d for d in dom.AUTO_DOMAINS if not dom.busy_ports(d, ports)
+                  and d not in other_workers_domains() and d != int(conftest.SESSION_DOMAIN))
+    monkeypatch.setattr(conftest, "_worker", lambda: (0, 2))
+    monkeypatch.setattr(conftest, "_USER_DOMAIN", None)
+    monkeypatch.setattr(dom, "AUTO_DOMAINS", [theirs])
+    published = conftest._domains_dir() / "gw99"
+    conftest._domains_dir().mkdir(exist_ok=True)
+    published.write_text(str(theirs))
     try:
-        assert not theirs & {pick.domain for pick in picks}
+        assert theirs in conftest.other_workers_domains()
+        with conftest.other_workers_domains_leased():
+            with pytest.raises(LookupError, match="no free ROS domain"):
+                dom.choose_domain(None)
+        pick = dom.choose_domain(None)
+        assert pick.domain == theirs
+        pick.release()
     finally:
-        for pick in picks:
-            pick.release()
+        published.unlink()
 
 
 def test_domain_probe_sees_a_real_participant_and_leases_its_pick(ros_node, monkeypatch):

@@ -14,6 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from conftest import other_workers_domains_leased
 
 from espo_ros.envs.nav.env import HAZARD_SIZE, NavGoalEnv
 from espo_ros.envs.scene_markers import (
@@ -213,19 +214,20 @@ def records(tmp_path_factory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("markers")
     free = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}  # one each, free
     runs = {}
-    for name, (task, env, rate, n, seed, limit) in RUNS.items():
-        runs[name] = subprocess.Popen(
-            [sys.executable, "-m", "espo_ros.cli", "train", "--task", task, "--epochs", "1",
-             "--steps-per-epoch", str(200 * n), "--num-envs", str(n), "--seed", str(seed),
-             "--set", "critic_iters=1", "--set", f"cost_limit={limit}",
-             "--markers-env", str(env), "--markers-rate", str(rate),
-             "--out", str(out / name)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, env=free)
-    try:
-        outputs = {name: run.communicate(timeout=240)[0] for name, run in runs.items()}
-    finally:
-        for run in runs.values():
-            run.kill()
+    with other_workers_domains_leased():  # never another worker's session domain
+        for name, (task, env, rate, n, seed, limit) in RUNS.items():
+            runs[name] = subprocess.Popen(
+                [sys.executable, "-m", "espo_ros.cli", "train", "--task", task, "--epochs",
+                 "1", "--steps-per-epoch", str(200 * n), "--num-envs", str(n), "--seed",
+                 str(seed), "--set", "critic_iters=1", "--set", f"cost_limit={limit}",
+                 "--markers-env", str(env), "--markers-rate", str(rate),
+                 "--out", str(out / name)], stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, text=True, env=free)
+        try:
+            outputs = {name: run.communicate(timeout=240)[0] for name, run in runs.items()}
+        finally:
+            for run in runs.values():
+                run.kill()
     for name, run in runs.items():
         assert run.returncode == 0, outputs[name]
     return {name: out / name / f"{name}_0.mcap" for name in RUNS}

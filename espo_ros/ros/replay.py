@@ -10,8 +10,6 @@ version would drop every one as malformed.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -152,9 +150,8 @@ def replay(path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
         pubs, upgrades = {}, {}
         for cid, ch in channels.items():
             type_name = summary.schemas[ch.schema_id].name
-            try:  # the vendored rosidl parser also prints what it refuses: only ours shows
-                with contextlib.redirect_stderr(io.StringIO()):
-                    upgrades[cid] = upgrader(summary.schemas[ch.schema_id])
+            try:  # (QuietDecoderFactory: the parser's own print of what it refuses is dropped)
+                upgrades[cid] = upgrader(summary.schemas[ch.schema_id])
             except Exception as exc:  # noqa: BLE001 - any parser error: a damaged schema
                 raise RecordError(f"{path}: the {type_name} schema the record holds for "
                                   f"{ch.topic} does not parse ({type(exc).__name__}: {exc}); "
