@@ -85,6 +85,8 @@ _publish_session_domain()
 def pytest_unconfigure(config) -> None:  # noqa: ARG001 - pytest's hook signature
     if os.environ.get("PYTEST_XDIST_WORKER"):
         (_domains_dir() / os.environ["PYTEST_XDIST_WORKER"]).unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # the last worker to finish removes the folder
+            _domains_dir().rmdir()
 
 
 def other_workers_domains() -> list[int]:

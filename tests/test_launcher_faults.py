@@ -7,6 +7,7 @@ its file through a storm of signals; the domain probe against a real participant
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import resource
@@ -256,6 +257,8 @@ def test_a_launchers_pick_in_a_test_never_lands_in_another_workers_domain(monkey
         pick.release()
     finally:
         published.unlink()
+        with contextlib.suppress(OSError):  # empty unless this run's workers are in it
+            published.parent.rmdir()
 
 
 def test_domain_probe_sees_a_real_participant_and_leases_its_pick(ros_node, monkeypatch):
