@@ -10,6 +10,8 @@ from typing import Any
 
 import yaml
 
+from espo_ros.strict_yaml import safe_load_unique
+
 
 class ConfigError(ValueError):
     """A setting is unknown or outside its valid range."""
@@ -19,7 +21,7 @@ def load_overrides(path: str | Path) -> dict[str, Any]:
     """Reads a YAML file of overrides; unknown keys fail with the valid keys."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = safe_load_unique(path.read_text()) or {}
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
     except IsADirectoryError:

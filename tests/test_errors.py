@@ -185,6 +185,16 @@ def test_bad_train_options_over_ros_fail_before_anything_starts(args, names) -> 
         assert list(cwd.iterdir()) == []
 
 
+@pytest.mark.parametrize("command", [["train", "--inprocess", "--config", "twice.yaml"],
+                                     ["train", "--inprocess", "--model", "twice.yaml"]])
+def test_a_yaml_file_that_gives_a_key_twice_is_refused_naming_it(command) -> None:
+    with in_empty_dir() as cwd:
+        (cwd / "twice.yaml").write_text("epochs: 3\ngamma: 0.9\nepochs: 5\n")
+        code, out, err = espo(*command)
+        assert_one_line_error(code, out, err, "'epochs' is given twice (lines 1 and 3)")
+        assert [p.name for p in cwd.iterdir()] == ["twice.yaml"]
+
+
 def test_another_tasks_preset_is_refused_naming_both_tasks() -> None:
     with in_empty_dir() as cwd:
         preset = cwd / "SafetyHopperVelocity-v1.yaml"

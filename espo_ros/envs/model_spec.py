@@ -32,6 +32,8 @@ from typing import Any
 
 import yaml
 
+from espo_ros.strict_yaml import safe_load_unique
+
 QUANTITIES = ("qpos", "qvel", "ctrl")
 REDUCTIONS = ("value", "norm", "max_abs", "sum_squares")
 NON_NEGATIVE = ("norm", "max_abs", "sum_squares")
@@ -156,7 +158,7 @@ def _terms(path: Path, data: dict, key: str) -> tuple[Term, ...]:
 
 def _read(path: Path) -> dict:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = safe_load_unique(path.read_text())
     except FileNotFoundError:
         raise ModelSpecError(f"model {path} does not exist; expected a task YAML "
                              "(docs/own-robot.md)") from None
