@@ -9,6 +9,7 @@ logger. Exits non-zero with a clear message when a sim stops answering within st
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -50,6 +51,7 @@ from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.ros.spinning import BackgroundSpinner, tear_down
 from espo_ros.run.folder import RunFolder, default_run_name
+from espo_ros.run.run_lock import hold_run_folder
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
     from espo_ros.algo.trainer import Metrics, Trainer
@@ -228,14 +230,24 @@ def learn(node: LearnerNode) -> int:
 
 
 def train_with(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig) -> int:
+    run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
+    resume = node.param("resume") or None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = hold_run_folder(run_dir)  # espo train's, inherited, or taken here (by hand)
+    try:
+        return _train_locked(node, env, cfg, run_dir, resume)
+    finally:
+        os.close(lock)
+
+
+def _train_locked(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig, run_dir: Path,
+                  resume: str | None) -> int:
     # torch (seconds to import on a loaded machine) only now: a node refusing a parameter or
     # finding no sim answers without it.
     from espo_ros.algo.trainer import Trainer  # torch: see above
     from espo_ros.run.session import run_training  # torch: idem
 
     log = node.get_logger()
-    run_dir = Path(node.param("run_dir") or Path("runs") / default_run_name(cfg))
-    resume = node.param("resume") or None
     trainer = Trainer(cfg, env)
     folder = RunFolder(run_dir, cfg, resume=resume is not None)
     log.info(f"training {cfg.algo} on {cfg.task} with {env.num_envs} envs from "

@@ -61,11 +61,6 @@ def recover(
     if first.header.profile != "ros2":
         raise RecordError(f"{broken_path} is an MCAP file of profile {first.header.profile!r}, "
                           "not a ROS 2 record; recover rewrites ROS 2 records only")
-    try:
-        open(fixed_path, "xb").close()  # claim the path: never overwrite a file made meanwhile
-    except FileExistsError:
-        raise RecordError(f"output {fixed_path} already exists; recover never overwrites a file"
-                          ) from None
     custom_data: dict[str, str] = {}
     ros_distro: str | None = None
     for m in first.metadata:
@@ -77,8 +72,12 @@ def recover(
             except (yaml.YAMLError, AttributeError):
                 pass
 
-    out = RunRecorder(fixed_path, compression=compression, custom_data=custom_data,
-                      ros_distro=ros_distro)
+    try:  # RunRecorder creates the file exclusively: never one made meanwhile
+        out = RunRecorder(fixed_path, compression=compression, custom_data=custom_data,
+                          ros_distro=ros_distro)
+    except FileExistsError:
+        raise RecordError(f"output {fixed_path} already exists; recover never overwrites a file"
+                          ) from None
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
     counts: dict[str, int] = {}

@@ -76,7 +76,9 @@ class RunRecorder:
         self._finished = False
         self.rosbag2_node: dict | None = None
         """The file's BagMetadata (rosbag2 record), set by :meth:`finish`."""
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        # Created exclusively: a second writer of one name is refused (FileExistsError) and
+        # never truncates the first one's file.
+        self._file: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
         try:
             self._writer = Writer(
                 self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])

@@ -11,6 +11,7 @@ run has none).
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,7 @@ from espo_ros.record.qos import qos_profiles_yaml
 from espo_ros.record.type_hash import type_hash
 from espo_ros.record.writer import RunRecorder
 from espo_ros.run.folder import RunFolder, new_recording_path, print_run_summary, run_folder_for
+from espo_ros.run.run_lock import hold_run_folder
 from espo_ros.run.session import run_training
 from espo_ros.wire.cdr import CODEC
 
@@ -169,6 +171,15 @@ class InprocessRecorder:
 def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
                     resume: str | Path | None = None, record: bool = True) -> int:
     path = run_folder_for(cfg, out, resume)
+    lock = hold_run_folder(path)  # before anything is written into the folder
+    try:
+        return _train_locked(cfg, path, resume, record)
+    finally:
+        os.close(lock)
+
+
+def _train_locked(cfg: TrainConfig, path: Path, resume: str | Path | None,
+                  record: bool) -> int:
     env = SafeVectorEnv(cfg.task, cfg.num_envs, env_module=cfg.env_module, model=cfg.model)
     folder = RunFolder(path, cfg, resume=resume is not None)
     print(f"espo: training {cfg.algo} on {cfg.task} in-process ({cfg.num_envs} envs, "

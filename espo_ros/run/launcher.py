@@ -59,6 +59,7 @@ from espo_ros.run.node_commands import (
     split_envs,
 )
 from espo_ros.run.record_outcome import empty_record, recording_outcome
+from espo_ros.run.run_lock import LOCK_FD_ENV, hold_run_folder
 
 POLL_PERIOD = 0.1
 # A recorder beats every flush period (1 s); an fsync at a policy may take a few seconds on a
@@ -145,6 +146,21 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
     key they were started with, if any), never starting or stopping them. ``markers``:
     (global env, Hz of sim time) whose scene its sim publishes on sim/markers."""
     run_dir = Path(run_dir).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = hold_run_folder(run_dir)  # before the domain, the key or any file of the run
+    try:
+        return _launch_training(cfg, run_dir, lock, resume, sim_nodes, record, step_timeout,
+                                recording_path, recorder_stall_timeout, remote_sims,
+                                key_file, connect_timeout, markers)
+    finally:
+        os.close(lock)
+
+
+def _launch_training(cfg: TrainConfig, run_dir: Path, lock: int, resume: str | Path | None,
+                     sim_nodes: int, record: bool, step_timeout: float,
+                     recording_path: Path | None, recorder_stall_timeout: float,
+                     remote_sims: list[str] | None, key_file: Path | None,
+                     connect_timeout: float, markers: tuple[int, float] | None) -> int:
     env = ros_environment(local=not remote_sims)
     key_dir = None
     if remote_sims:  # their domain as it is (ROS's 0 unless set), busy by design: no lease
@@ -166,7 +182,7 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
         with StopSignals() as signals:
             return _launch(cfg, run_dir, resume, layout, namespaces, record, step_timeout,
                            recording_path, recorder_stall_timeout, env, signals, key_file,
-                           connect_timeout, markers)
+                           connect_timeout, markers, lock)
     finally:
         domain.release()
         if key_dir is not None:
@@ -178,8 +194,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             step_timeout: float, recording_path: Path | None, stall_timeout: float,
             env: dict[str, str], signals: StopSignals, key_file: Path | None = None,
             connect_timeout: float = 30.0,
-            markers: tuple[int, float] | None = None) -> int:
-    run_dir.mkdir(parents=True, exist_ok=True)
+            markers: tuple[int, float] | None = None, lock: int | None = None) -> int:
     config_file = run_dir / "train_config.yaml"
     config_file.write_text(yaml.safe_dump(
         {k: v for k, v in cfg.to_dict().items() if k != "preset"}, sort_keys=False))
@@ -197,13 +212,13 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
     errors: LearnerErrors | None = None
 
     def start(name: str, cmd: list[str], log_path: Path | None,
-              child_env: dict[str, str] | None = None) -> Child:
+              child_env: dict[str, str] | None = None, pass_fds: tuple[int, ...] = ()) -> Child:
         log = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
         if log is not None:
             logs.append(log)
         popen = subprocess.Popen(cmd, env=child_env or env, stdout=log, preexec_fn=own_session,
                                  stderr=subprocess.STDOUT if log is not None else
-                                 subprocess.PIPE, text=True)
+                                 subprocess.PIPE, text=True, pass_fds=pass_fds)
         return Child(name, popen, log_path)
 
     outcome = Outcome(EXIT_OK)
@@ -227,7 +242,11 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
                 wait_for_recorder=record, key_file=key_file,
-                connect_timeout=connect_timeout), None, learner_environment(env))
+                connect_timeout=connect_timeout), None,
+                # The learner shares the run folder's lock: it holds it while it trains.
+                learner_environment(env) | ({LOCK_FD_ENV: str(lock)} if lock is not None
+                                            else {}),
+                () if lock is None else (lock,))
             errors = LearnerErrors(learner.popen.stderr)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
         else:
