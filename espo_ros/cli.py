@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
 
 from mcap.exceptions import McapError
 
-from espo_ros.config import ALGORITHMS, ConfigError, build_config, parse_set_options
+from espo_ros.config import ConfigError
 from espo_ros.contract import (
     EXIT_INTERRUPTED,
     EXIT_RECORD_INCOMPLETE,
@@ -22,64 +21,17 @@ from espo_ros.envs.tasks import TASKS
 from espo_ros.envs.vector_env import SafeVectorEnv
 from espo_ros.float_kernels import pin_float_kernels
 from espo_ros.preset_sources import presets_text
-from espo_ros.protocol import read_key_file
 from espo_ros.record.bag import bag_files, resolve_record
 from espo_ros.record.reader import check_input_file, inspect
 from espo_ros.record.recover import recover
 from espo_ros.record.report_data import load_run, summary
-from espo_ros.run.folder import resolve_checkpoint
 from espo_ros.run.signals import Terminated, take_sigint
-
-
-def add_train_options(parser: argparse.ArgumentParser) -> None:
-    """Options shared by ``espo train`` and the learner node's command line."""
-    parser.add_argument("--task", default=None, help="safe task (see `espo envs`)")
-    parser.add_argument("--env-module", default=None,
-                        help="your own env: the module that registers --task (a Gymnasium id)")
-    parser.add_argument("--model", default=None,
-                        help="your own MuJoCo model: its task YAML (docs/own-robot.md)")
-    parser.add_argument("--algo", default=None, help=f"one of {', '.join(ALGORITHMS)}")
-    parser.add_argument("--epochs", type=int, default=None, help="number of updates")
-    parser.add_argument("--steps-per-epoch", type=int, default=None,
-                        help="base sample size X (transitions per update)")
-    parser.add_argument("--num-envs", type=int, default=None,
-                        help="parallel environments N (in total, over all sim nodes)")
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--groups", type=int, default=None,
-                        help="env groups of pipelined lockstep (0: auto, 1: plain lockstep)")
-    parser.add_argument("--config", default=None, help="YAML file of setting overrides")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override any setting (repeatable)")
-
-
-def explicit_overrides(args: argparse.Namespace) -> dict:
-    """Settings the user gave on the command line (--set and the named options)."""
-    overrides = parse_set_options(args.set)
-    for key in ("algo", "epochs", "steps_per_epoch", "num_envs", "seed", "groups",
-                "env_module"):
-        value = getattr(args, key)
-        if value is not None:
-            overrides[key] = value
-    if args.model is not None:  # absolute: the record's config rebuilds it from anywhere
-        overrides["model"] = str(Path(args.model).resolve()) if args.model else ""
-    if args.task is not None:
-        if overrides.get("task", args.task) != args.task:
-            raise ConfigError(f"--task {args.task} and --set task={overrides['task']} disagree; "
-                              "name one task")
-        overrides["task"] = args.task
-    return overrides
-
-
-def config_from_args(args: argparse.Namespace):
-    """Preset, config file, then command line; on --resume the run's stored config."""
-    if getattr(args, "resume", None):
-        if args.config:
-            raise ConfigError("--config cannot be combined with --resume "
-                              "(the run's stored config is used; override with --set)")
-        from espo_ros.run.session import config_from_checkpoint  # torch: resume only
-
-        return config_from_checkpoint(resolve_checkpoint(args.resume), explicit_overrides(args))
-    return build_config(args.task, args.config, explicit_overrides(args))
+from espo_ros.run.train_options import (
+    add_train_options,
+    check_ros_options,
+    config_from_args,
+    remote_sims,
+)
 
 
 def cmd_envs(_: argparse.Namespace) -> int:
@@ -119,55 +71,6 @@ def cmd_train(args: argparse.Namespace) -> int:
                      connect_timeout=args.connect_timeout,
                      markers=(args.markers_env, args.markers_rate)
                      if args.markers_env is not None else None)
-
-
-# An absolute ROS namespace: /token(/token)*, each token a letter or _ then [A-Za-z0-9_].
-NAMESPACE_RE = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)+")
-
-
-def remote_sims(args: argparse.Namespace) -> list[str]:
-    """The namespaces of --remote-sims (comma-separated, the flag repeatable), in order."""
-    return [ns.strip() for value in args.remote_sims for ns in value.split(",")]
-
-
-def check_ros_options(args: argparse.Namespace, num_envs: int) -> None:
-    """The ROS-mode options of ``espo train`` (not TrainConfig settings), checked up front."""
-    sims = remote_sims(args)
-    if sims and args.sim_nodes is not None:
-        raise ConfigError("--sim-nodes and --remote-sims cannot be combined: --sim-nodes "
-                          "starts sims here, --remote-sims uses sims already running; name one")
-    if (sims or args.key_file) and args.inprocess:
-        raise ConfigError("--remote-sims and --key-file are ROS mode options; --inprocess "
-                          "runs the envs in this process")
-    if args.key_file and not sims:
-        raise ConfigError("--key-file is for --remote-sims (the key the sims were started "
-                          "with); for the sims it starts, espo train writes a fresh run key")
-    for ns in sims:
-        if not NAMESPACE_RE.fullmatch(ns):
-            raise ConfigError(f"--remote-sims: {ns!r} is not a sim namespace; expected "
-                              "absolute ROS namespaces such as /espo/sim0,/espo/sim1")
-    if len(set(sims)) != len(sims) or len(sims) > num_envs:
-        raise ConfigError(f"--remote-sims {','.join(sims)} is invalid; expected distinct "
-                          f"namespaces, at most num_envs ({num_envs})")
-    if args.key_file:
-        read_key_file(args.key_file)  # unreadable, open to others, short: one line now
-    if args.markers_env is not None and (args.inprocess or sims):
-        raise ConfigError("--markers-env is for the sims espo train starts; --inprocess has "
-                          "no sim node, and sims of --remote-sims take -p markers_env:=I")
-    if args.markers_env is not None and not 0 <= args.markers_env < num_envs:
-        raise ConfigError(f"--markers-env {args.markers_env} is invalid; expected an env "
-                          f"index 0 <= I < num_envs ({num_envs})")
-    if not args.markers_rate > 0:
-        raise ConfigError(f"--markers-rate {args.markers_rate} is invalid; expected markers "
-                          "per second of sim time > 0")
-    if args.sim_nodes is not None and not 1 <= args.sim_nodes <= num_envs:
-        raise ConfigError(f"--sim-nodes {args.sim_nodes} is invalid; expected 1 <= sim-nodes "
-                          f"<= num_envs ({num_envs})")
-    for name, value in (("step-timeout", args.step_timeout),
-                        ("connect-timeout", args.connect_timeout)):
-        if not 0 < value <= 3600:  # NaN fails too
-            raise ConfigError(f"--{name} {value} is invalid; expected 0 < {name} <= 3600 "
-                              "seconds")
 
 
 def _size(n: int) -> str:

@@ -16,7 +16,7 @@ from typing import Any
 
 # Re-exported: callers read setting files and catch ConfigError through this module.
 from espo_ros.config_files import ConfigError, load_overrides, parse_set_options  # noqa: F401
-from espo_ros.config_ranges import RANGES
+from espo_ros.config_ranges import RANGES, SEED_LIMIT
 from espo_ros.envs.custom import default_cost_limit, task_problem
 from espo_ros.envs.multi_objective import MO_TASKS, objective_names
 from espo_ros.presets import DEFAULT_TASK, chosen_task_of, preset_path
@@ -336,6 +336,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if cfg.groups > cfg.num_envs:
         raise ConfigError(f"setting groups={cfg.groups} is invalid; expected at most "
                           f"num_envs={cfg.num_envs} groups (each needs an env) or 0 (auto)")
+    if cfg.seed + cfg.num_envs > SEED_LIMIT:  # env i is seeded with seed + i
+        raise ConfigError(f"settings seed={cfg.seed} and num_envs={cfg.num_envs} are invalid; "
+                          "env i is seeded with seed + i, so expected seed + num_envs <= "
+                          "2**32")
     if cfg.h_minus > cfg.h_plus:
         raise ConfigError(f"settings h_plus={cfg.h_plus} and h_minus={cfg.h_minus} are invalid; "
                           "expected h_minus <= h_plus (the soft region is [b + h_minus, "

@@ -89,8 +89,9 @@ MUST_BE_FINITE = ["gamma", "gae_lambda", "cost_limit", "zeta_plus", "zeta_minus"
                   "accept_ratio", "critic_lr", "critic_l2", "log_std_init", "obs_clip",
                   "max_grad_norm", "lagrange_init", "lagrange_lr", "ppo_clip", "ppo_lr"]
 FLOATS = MUST_BE_FINITE + ["h_plus", "h_minus", "ppo_target_kl"]
-NOT_NEGATIVE = [n for n in FLOATS if n not in ("crpo_distance", "h_minus", "zeta_minus",
-                                               "log_std_init")]
+# h_plus may be negative too (a soft region below b, only h_minus <= h_plus is required).
+NOT_NEGATIVE = [n for n in FLOATS if n not in ("crpo_distance", "h_plus", "h_minus",
+                                               "zeta_minus", "log_std_init")]
 COUNTS = ["seed", "epochs", "steps_per_epoch", "num_envs", "safety_start_epoch", "cg_iters",
           "line_search_steps", "critic_iters", "critic_batch_size", "ppo_iters",
           "ppo_batch_size", "torch_threads", "checkpoint_every"]
@@ -177,6 +178,13 @@ def test_a_bad_setting_is_one_line_before_any_file(setting: tuple[str, str]) -> 
     (["--step-timeout", "-1"], ["--step-timeout"]), (["--seed", "-1"], ["seed"]),
     (["--num-envs", "100000"], ["num_envs"]), (["--task", "NoSuchTask-v0"], ["task"]),
     (["--task", "SafetyReacher-v4", "--set", "task=SafetyHopperVelocity-v1"], ["task"]),
+    # A named option and --set of the same setting: neither silently wins.
+    (["--epochs", "3", "--set", "epochs=5"], ["--epochs 3", "epochs=5", "disagree"]),
+    (["--seed", "1", "--set", "seed=2"], ["--seed 1", "seed=2"]),
+    # The last env's seed, seed + num_envs - 1, must be a seed too (nav tasks failed late).
+    (["--task", "SafetyPointGoal1-v0", "--seed", "4294967295", "--num-envs", "4"],
+     ["seed=4294967295", "num_envs=4", "seed + num_envs <= 2**32"]),
+    (["--algo", "espo", "--set", "algo=pcrpo"], ["--algo espo", "algo=pcrpo"]),
 ])
 def test_bad_train_options_over_ros_fail_before_anything_starts(args, names) -> None:
     with in_empty_dir() as cwd:
