@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -13,6 +15,7 @@ from espo_ros.config import ConfigError
 from espo_ros.contract import (
     EXIT_INTERRUPTED,
     EXIT_RECORD_INCOMPLETE,
+    EXIT_SIGNAL_BASE,
     EXIT_TERMINATED,
     EXIT_USAGE,
 )
@@ -82,8 +85,10 @@ def _size(n: int) -> str:
 
 
 def _stamp(ns: int) -> str:
-    return (time.strftime("%b %d %Y %H:%M:%S", time.localtime(ns / 1e9))
-            + f".{(ns // 1_000_000) % 1000:03d} ({ns / 1e9:.9f})")
+    # Seconds and nanoseconds from the integer: ns / 1e9 as a float loses the last digits.
+    secs, nanos = divmod(ns, 1_000_000_000)
+    return (time.strftime("%b %d %Y %H:%M:%S", time.localtime(secs))
+            + f".{nanos // 1_000_000:03d} ({secs}.{nanos:09d})")
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -276,6 +281,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # `espo presets | head`: the reader left, nothing is wrong
+        # Python would report the pipe again when it flushes stdout at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_SIGNAL_BASE + signal.SIGPIPE
     except (ValueError, LookupError, OSError, McapError) as err:  # task, checkpoint, file, domain
         print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -60,3 +62,14 @@ def test_espo_presets_lists_every_task_and_refuses_an_unknown_one() -> None:
                           capture_output=True, text=True, timeout=120)
     assert done.returncode != 0
     assert done.stderr.count("\n") == 1 and "unknown task 'NoSuchTask-v0'" in done.stderr
+
+
+def test_a_reader_that_leaves_the_pipe_early_gets_no_error_line():
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # `espo presets | head` once head has exited: every write is EPIPE
+    try:
+        done = subprocess.run([sys.executable, "-m", "espo_ros.cli", "presets"],
+                              stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert (done.returncode, done.stderr) == (128 + signal.SIGPIPE, "")

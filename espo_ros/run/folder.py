@@ -250,7 +250,11 @@ def print_run_summary(run_dir: Path, mcap: Path | None) -> None:
     top_ups = sum(r["ESPO/ToppedUp"] == "True" for r in rows)
     limit = float(rows[-1]["Metrics/CostLimit"])
     cost = mean("Metrics/EpCost")
+    if math.isnan(cost):  # NaN is neither within nor above: say what happened
+        final = f"no episode finished in the last 10% of updates (limit {limit:g})"
+    else:
+        final = (f"final EpRet {mean('Metrics/EpRet'):.2f}, final EpCost {cost:.2f} "
+                 f"({'within' if cost <= limit else 'above'} the limit {limit:g})")
     print(f"espo: summary: {len(rows)} updates, {rows[-1]['TotalEnvSteps']} env steps, "
-          f"final EpRet {mean('Metrics/EpRet'):.2f}, final EpCost {cost:.2f} "
-          f"({'within' if cost <= limit else 'above'} the limit {limit:g}), update modes "
-          f"{modes}, top-ups {top_ups}" + (f"; record {mcap}" if mcap else ""), flush=True)
+          f"{final}, update modes {modes}, top-ups {top_ups}"
+          + (f"; record {mcap}" if mcap else ""), flush=True)
