@@ -35,6 +35,7 @@ from espo_ros.run.train_options import (
     config_from_args,
     remote_sims,
 )
+from espo_ros.sweep.options import add_sweep_parser
 
 
 def cmd_envs(_: argparse.Namespace) -> int:
@@ -131,13 +132,22 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from espo_ros.record.campaign import is_campaign_folder, report_folder  # matplotlib: here
     from espo_ros.record.report import write_report  # matplotlib: only for this command
 
+    campaigns = [p for p in args.files if is_campaign_folder(Path(p))]
+    if len(campaigns) > 1 and args.out:
+        raise ValueError(f"--out {args.out} names one folder for {len(campaigns)} campaign "
+                         "folders; expected one campaign folder with --out, or none")
+    for folder in campaigns:  # docs/campaigns.md
+        print(report_folder(Path(folder), Path(args.out) if args.out else None))
+    if not (files := [p for p in args.files if p not in campaigns]):
+        return 0
     out = Path(args.out or "report")
-    records = [resolve_record(p) for p in args.files]
+    records = [resolve_record(p) for p in files]
     # A run folder with records is read whole (a resumed run's every part), else the file.
     write_report([p if Path(p).is_dir() and bag_files(Path(p)) else r
-                  for p, r in zip(args.files, records)], out)
+                  for p, r in zip(files, records)], out)
     print((out / "report.txt").read_text())
     film = ""
     if not args.no_filmstrip:
@@ -231,9 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("file", help="a run folder or its .mcap record")
     info.set_defaults(func=cmd_info)
 
-    report = sub.add_parser("report", help="tables, progress.csv and plots of run records")
-    report.add_argument("files", nargs="+", help="run folders or .mcap records")
-    report.add_argument("--out", default=None, help="output folder (default ./report)")
+    report = sub.add_parser("report", help="tables and plots of run records or a campaign")
+    report.add_argument("files", nargs="+", help="run folders or .mcap records, or campaign "
+                        "folders (runs/, digests/ or sweep.yaml: docs/campaigns.md)")
+    report.add_argument("--out", default=None, help="output folder (default ./report; for a "
+                        "campaign: the campaign folder)")
     report.add_argument("--no-filmstrip", action="store_true",
                         help="skip filmstrip.png (frames of an episode of the first run's "
                         "final policy, replayed here)")
@@ -259,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("file", help="a run folder or its .mcap record")
     rec.add_argument("-o", "--output", required=True)
     rec.set_defaults(func=cmd_recover)
+    add_sweep_parser(sub)
     return parser
 
 

@@ -200,6 +200,7 @@ def test_unknown_field_and_defaults(encoder) -> None:
     ("type_hash fields", "rclpy espo_msgs torch"),
     ("report", "rclpy espo_msgs torch"),
     ("report_data", "rclpy espo_msgs torch matplotlib"),  # what `espo info` needs
+    ("campaign.grid", "rclpy espo_msgs torch matplotlib"),  # espo sweep's run names
 ])
 def test_record_modules_import_no_ros_no_torch(modules: str, absent: str) -> None:
     imports = ", ".join(f"espo_ros.record.{m}" for m in modules.split())

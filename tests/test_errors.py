@@ -194,7 +194,8 @@ def test_bad_train_options_over_ros_fail_before_anything_starts(args, names) -> 
 
 
 @pytest.mark.parametrize("command", [["train", "--inprocess", "--config", "twice.yaml"],
-                                     ["train", "--inprocess", "--model", "twice.yaml"]])
+                                     ["train", "--inprocess", "--model", "twice.yaml"],
+                                     ["sweep", "--file", "twice.yaml"]])
 def test_a_yaml_file_that_gives_a_key_twice_is_refused_naming_it(command) -> None:
     with in_empty_dir() as cwd:
         (cwd / "twice.yaml").write_text("epochs: 3\ngamma: 0.9\nepochs: 5\n")

@@ -38,6 +38,9 @@ def inprocess(out: Path, task: str) -> list[dict[str, str]]:
 
 
 @pytest.mark.slow
+# 24 processes start at once (12 sims, 12 learners, each importing torch): 80-125 s on a
+# quiet 2-core machine, over 300 s in a CI run beside two trainings and other tests.
+@pytest.mark.timeout(900)
 def test_every_task_trains_over_ros_with_the_inprocess_metrics(procs, tmp_path: Path):
     """Every task at once, each a sim and a learner in its own namespace (one update of
     2 envs x 100 steps: enough to cross DDS both ways and finish the update), each with
@@ -52,7 +55,7 @@ def test_every_task_trains_over_ros_with_the_inprocess_metrics(procs, tmp_path: 
             "-p", "steps_per_epoch:=200", "-p", "critic_iters:=1",
             "-p", "connect_timeout:=120.0"])
     for task, node in learners.items():
-        assert node.wait(timeout=300) == 0, f"{task}: {node.output}"
+        assert node.wait(timeout=800) == 0, f"{task}: {node.output}"
         assert f"training {ALGO_OF_TASK[task]} on {task} with 2 envs" in node.output
     differ = [task for task in TASKS
               if progress_rows(tmp_path / "ros" / task / "progress.csv")

@@ -1,4 +1,4 @@
-"""The paper's and the rebuttal's figures that the report sets the campaign's beside."""
+"""The paper's and the rebuttal's figures that the campaign report sets its own beside."""
 
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
-"""One PNG per task: EpRet and EpCost against samples and wall time, the mean over seeds with
-its 95% bootstrap band (espo_ros.record.run_stats.mean_band, as `espo report` draws it)."""
+"""The campaign report's plots: one PNG per task, mean curves over seeds with bootstrap bands.
+
+EpRet and EpCost against samples and wall time, the mean over seeds with its 95% bootstrap
+band (espo_ros.record.run_stats.mean_band, as ``espo report RUN...`` draws it).
+"""
 
 from __future__ import annotations
 
@@ -7,13 +10,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from espo_ros.record.report_data import RunData
 from espo_ros.record.run_stats import mean_band
 
+from .analysis import Groups
 from .paper import PAPER, PAPER_TARGETS, paper_cell
-from .stats import fresh
+from .targets import fresh
 
 
 def _band(members: list[RunData], key: str, x_key: str = "TotalEnvSteps"
@@ -38,7 +41,12 @@ def _band(members: list[RunData], key: str, x_key: str = "TotalEnvSteps"
 
 
 def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Path,
-              subtitle: str) -> Path:
+              subtitle: str, variants: frozenset[str] = frozenset()) -> Path:
+    """OUT/<task>.png of the groups ``algos`` (label -> runs; ``variants``: the labels of
+    variants, drawn dashed)."""
+    # Imported here: the grid's run names (espo sweep, every espo command) need no matplotlib.
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(15, 10), layout="constrained")
     grid = fig.subplots(3, 2)
     ax_ret, ax_cost, ax_samp = grid[:, 0]
@@ -48,10 +56,11 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
               "trpo_lag": "tab:purple", "ppo_lag": "tab:orange", "pcpo": "tab:brown",
               "cup": "tab:cyan"}
     for i, (algo, members) in enumerate(algos.items()):
-        # A --variant (not an algorithm's name): its own colour, dashed.
-        color = colors.get(algo, ("tab:pink", "tab:olive", "tab:gray")[i % 3])
+        # A variant: its own colour, dashed, so that it never looks like its algorithm.
+        plain = algo in colors and algo not in variants
+        color = colors[algo] if plain else ("tab:pink", "tab:olive", "tab:gray")[i % 3]
         lw = 2.2 if algo == "espo" else 1.4
-        ls = "-" if algo in colors else "--"
+        ls = "-" if plain else "--"
         for ax, key, x_key, x_scale in (
                 (ax_ret, "Metrics/EpRet", "TotalEnvSteps", 1.0),
                 (ax_cost, "Metrics/EpCost", "TotalEnvSteps", 1.0),
@@ -81,8 +90,8 @@ def plot_task(task: str, algos: dict[str, list[RunData]], limit: float, path: Pa
     for ax in (ax_ret, ax_cost):
         ax.set_xlabel("environment steps (TotalEnvSteps)")
     for ax in (ax_ret_t, ax_cost_t):
-        ax.set_xlabel("training wall time [min] (Time/Total; two runs at a time on 2 cores)")
-    ax_ret_t.set_title("against wall time (noisy: shared machine)", fontsize=9)
+        ax.set_xlabel("training wall time [min] (Time/Total)")
+    ax_ret_t.set_title("against wall time", fontsize=9)
     ax_samp.set_xlabel("update (epoch)")
     ax_samp.set_ylabel("cumulative samples")
     fig.suptitle(f"{task}: mean over seeds with its 95% bootstrap band (rliable, per point; "
@@ -111,21 +120,20 @@ def _plot_subtitle(task: str, runs: list[RunData], num_envs: Any) -> str:
            f"over 500 epochs" if paper else "")
     if task in PAPER_TARGETS:
         sub = f"rebuttal, samples {paper_cell(task, {})}"
-    e = int(runs[0].meta.get("epochs", 0))
-    x = int(runs[0].meta.get("steps_per_epoch", 0))
+    e = int(runs[0].meta.get("epochs", 0) or 0)
+    x = int(runs[0].meta.get("steps_per_epoch", 0) or 0)
     sub += (f"; here {e} epochs x X={x}, {num_envs} env(s), seeds "
             f"{', '.join(sorted({r.seed for r in runs}))}")
-    return sub
+    return sub.lstrip("; ")
 
 
-def plot_tasks(out: Path, runs: list[RunData], res: dict[str, Any]) -> None:
-    """One PNG per task of ``res``: OUT/<task>.png."""
+def plot_tasks(dest: Path, groups: Groups, res: dict[str, Any]) -> list[Path]:
+    """One PNG per task of ``res``: DEST/<task>.png."""
+    paths = []
     for task in res:
-        algos: dict[str, list[RunData]] = {}
-        for r in runs:
-            if r.task == task:
-                algos.setdefault(r.algo, []).append(r)
-        plot_task(task, algos, res[task]["cost_limit"], out / f"{task}.png",
-                  _plot_subtitle(task, runs, res[task]["num_envs"]))
-
-
+        algos = {g: [m.run for m in members] for g, members in groups[task].items()}
+        variants = frozenset(g for g, members in groups[task].items() if members[0].trial.variant)
+        runs = [r for members in algos.values() for r in members]
+        paths.append(plot_task(task, algos, res[task]["cost_limit"], dest / f"{task}.png",
+                               _plot_subtitle(task, runs, res[task]["num_envs"]), variants))
+    return paths

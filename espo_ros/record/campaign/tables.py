@@ -1,4 +1,4 @@
-"""The per-task chapters of the report: samples, targets, finals, pairs, mix, wall time."""
+"""The campaign report's per-task chapters: samples, targets, finals, pairs, mix, wall time."""
 
 from __future__ import annotations
 
@@ -7,11 +7,10 @@ from typing import Any
 
 from espo_ros.record.run_verdicts import STATS_HEADING, cost_verdict, improvement_verdict
 
-from .grid import SMOOTH, STEP_MODES
-from .markdown import bullets, fmt, kilo, minutes, pm, table
+from .analysis import STEP_MODES
+from .markdown import fmt, kilo, minutes, paired_cell, pm, table
 from .paper import PAPER, PAPER_MIX, PAPER_TARGETS, PAPER_TIME, paper_samples
-from .stats import ms
-from .verdicts import observations
+from .targets import SMOOTH, ms
 
 
 def _samples_section(task: str, A: dict[str, Any], epochs: int, steps: int) -> list[str]:
@@ -96,21 +95,18 @@ def _targets_section(t: dict[str, Any]) -> list[str]:
 FINALS_HEADER = ["algo", "seeds", "final EpRet IQM [95% CI]", "final EpRet mean [95% CI]",
                  "final EpCost IQM [95% CI]", "final EpCost mean [95% CI]", "limit b",
                  "seeds within b", "final EpCost against b", "final EpRet / EpCost mean ± std",
-                 "EpRet / EpCost at ESPO's budget (mean ± std)",
-                 "trainer final EpRet / EpCost (mean ± std)", "trainer: seeds within b"]
+                 "EpRet / EpCost at ESPO's budget (mean ± std)"]
 
 
 def _finals_section(t: dict[str, Any]) -> list[str]:
-    """Final EpRet and EpCost: IQM and mean with intervals, at ESPO's budget, the trainer's."""
+    """Final EpRet and EpCost: IQM and mean with intervals, and at ESPO's budget."""
     limit, S = t["cost_limit"], t["stats"]
     text = (f"{STATS_HEADING}. 'final' = per run, the mean over the episodes that finished "
             "in its last 10% of updates (at least one update; an update that finished none "
             "adds nothing), so that every value comes from the last policies' own episodes. "
             "'against b': 'within' only when the CI's upper end of the final EpCost IQM is "
             "at or below b, 'above' only when its lower end is above b, else 'not resolved'. "
-            "'trainer' = `espo_ros.record.report.summary`'s final value, which since "
-            "2026-12-25 has the same definition (reports built before show the plain mean "
-            "of the last 10% of updates' values there). 'At ESPO's budget' = each "
+            "`espo info` shows the same final value of each run. 'At ESPO's budget' = each "
             f"run cut at ESPO's mean total samples ({t['espo_budget']:,.0f}), then its final "
             "over the updates kept (equal samples instead of equal updates).\n")
     rows = []
@@ -121,10 +117,7 @@ def _finals_section(t: dict[str, Any]) -> list[str]:
                      cost_verdict(s).label,
                      f"{pm(a['final_ep_ret'], '.2f')} / {pm(a['final_ep_cost'], '.2f')}",
                      f"{pm(a['ep_ret_at_espo_budget'], '.2f')} / "
-                     f"{pm(a['ep_cost_at_espo_budget'], '.2f')}",
-                     f"{pm(a['trainer_final_ep_ret'], '.2f')} / "
-                     f"{pm(a['trainer_final_ep_cost'], '.2f')}",
-                     f"{sum(a['trainer_cost_ok'])}/{len(a['trainer_cost_ok'])}"])
+                     f"{pm(a['ep_cost_at_espo_budget'], '.2f')}"])
     return ["### Final EpRet and EpCost (IQM and mean over seeds, 95% CIs)\n", text,
             table(FINALS_HEADER, rows)]
 
@@ -136,7 +129,7 @@ def _improvement_section(t: dict[str, Any]) -> list[str]:
         return []
     e = S["espo"]
     rows = [[other, f"{e.n_ret} / {S[other].n_ret}", est.text(),
-             improvement_verdict("espo", other, est, e.n_ret, S[other].n_ret).text]
+             improvement_verdict("espo", other, est, e.n_ret, S[other].n_ret).label]
             for other, est in e.improvement.items()]
     text = ("P(ESPO > other) = the probability that a seed of ESPO ends with a higher final "
             "EpRet than a seed of the other algorithm (rliable's probability of improvement: "
@@ -146,23 +139,6 @@ def _improvement_section(t: dict[str, Any]) -> list[str]:
     return ["### ESPO's probability of improvement in final EpRet\n", text,
             table(["other", "seeds ESPO / other", "P(ESPO > other) [95% CI]", "verdict"],
                   rows)]
-
-
-def paired_cell(d: dict[str, list], spec: str, better: str, unit: float = 1.0,
-                 suffix: str = "", row_seeds: list | None = None) -> str:
-    """'-395 / +22 / -25 (mean -133 ± 191; ESPO higher at 1 of 3)' for one comparison,
-    each value divided by ``unit`` and followed by ``suffix`` (samples in thousands: k);
-    the seeds are named when they are not the row's (a value missing at one of them)."""
-    diffs = d["differences"]
-    if not diffs:
-        return "n/a"
-    wins = sum(1 for v in diffs if (v > 0 if better == "higher" else v < 0))
-    m, sd = ms(diffs)
-    seeds = ("" if row_seeds is None or d["seeds"] == row_seeds
-             else f"seeds {', '.join(str(s) for s in d['seeds'])}: ")
-    return (seeds + " / ".join(format(v / unit, "+" + spec) + suffix for v in diffs)
-            + f" (mean {format(m / unit, '+' + spec)}{suffix} ± {fmt(sd / unit, spec)}"
-            f"{suffix}; ESPO {better} at {wins} of {len(diffs)})")
 
 
 def _paired_section(t: dict[str, Any]) -> list[str]:
@@ -241,8 +217,8 @@ def _wall_section(A: dict[str, Any]) -> list[str]:
             "Time/Update over the TotalEnvSteps each update added), over all updates and "
             "over the topped-up and the other updates apart. A top-up computes both "
             "directions on the first batch to decide, then again on the whole batch, so "
-            "ESPO's saving in time can fall short of its saving in samples. Two runs "
-            "trained at a time, so each figure also depends on the run beside it.\n")
+            "ESPO's saving in time can fall short of its saving in samples. Each figure "
+            "also depends on what else the machine ran beside the run.\n")
     return ["### Wall-clock time per run (trainer's Time/Total, mean ± std over seeds)\n",
             f"Paper: {PAPER_TIME}.\n", text,
             table(["algo", "wall time [s]", "ESPO's saving vs this algo",
@@ -252,7 +228,7 @@ def _wall_section(A: dict[str, Any]) -> list[str]:
 
 
 def task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[str]:
-    """One task's chapter: plot, tables and observations."""
+    """One task's chapter: its plot and tables."""
     A = t["algos"]
     md = [f"## {task} (cost limit b = {t['cost_limit']:g})\n", f"![{task}]({task}.png)\n"]
     md += _samples_section(task, A, epochs, steps)
@@ -263,8 +239,6 @@ def task_section(task: str, t: dict[str, Any], epochs: int, steps: int) -> list[
     md += _paired_section(t)
     md += _mix_section(A)
     md += _wall_section(A)
-    md.append("### What these runs show\n")
-    md.append(bullets(observations(task, t, epochs, steps)))
     return md
 
 
