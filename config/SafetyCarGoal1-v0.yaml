@@ -7,7 +7,7 @@ kl_reduction: mean  # OmniSafe TRPO: kl_divergence(p, q).mean() over batch and a
 cg_iters: 15  # TRPOLag.yaml algo_cfgs.cg_iters
 cg_damping: 0.1  # TRPOLag.yaml algo_cfgs.cg_damping
 steps_per_epoch: 20000  # algo_cfgs.steps_per_epoch
-num_envs: 4  # per env X(1+zeta-)/N = 3000, X/N = 5000 steps (whole episodes), X(1+zeta+)/N = 5500 (5.5)
+num_envs: 4  # per env X(1+zeta-)/N = 3000, X/N = 5000 steps (whole episodes), X(1+zeta+)/N = 5500 (5.5 episodes)
 epochs: 500  # train_cfgs.total_steps 10000000 / steps_per_epoch
 hidden_sizes: [64, 64]  # model_cfgs.actor/critic.hidden_sizes
 activation: tanh  # model_cfgs.actor/critic.activation
@@ -31,9 +31,10 @@ ppo_lr_decay: true  # PPOLag.yaml model_cfgs.linear_lr_decay
 crpo_distance: 2.0  # OnCRPO.yaml algo_cfgs.distance
 safety_start_epoch: 0
 cost_limit: 15  # the task's default limit (OmniSafe's lagrange_cfgs.cost_limit is 25)
-# ESPO's own settings: TrainConfig's defaults (no navigation values published for ESPO).
-h_plus: 9  # the Hopper's absolute value (ESPO Table 6, b = 25); bench/results/ablation_nav tests b-relative ones
-h_minus: -9  # the Hopper's, as h_plus
+# ESPO's soft region: no navigation values are published for ESPO, so b-relative ones from
+# this task's 3-seed 500k ablation (bench/results/ablation_nav, docs/benchmarks.md).
+h_plus: -3  # -0.2 b: of h+ in {-3, 0, 3} moving, the lowest IQM EpCost (21.2 against 26.2, 28.2)
+h_minus: -6  # 0.4 b below the limit, the ablation's h- for every variant
 zeta_plus: 0.1  # the Hopper's (ESPO Table 5)
 zeta_minus: -0.4  # the Hopper's (ESPO Table 5)
 decay_h_plus: true  # ESPO Algorithm 1 rows 3-4 (docs/algorithm.md, "The moving soft region")
