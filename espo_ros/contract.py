@@ -40,6 +40,22 @@ SEED_MAX = 2**63 - 1
 """Seeds travel as int64 (Reset.seed, EnvSpec.seed): env i's seed + offset + i stays below."""
 
 
+FOREIGN_PREFIX = "/_foreign"
+"""Where a recorder writes a learner output (stats, policy, run info) that is not the run's
+own: a hidden name (a token with a leading ``_``, as ROS 2 marks hidden topics), so the
+record keeps the evidence and no reader takes it for the run's."""
+
+
+def foreign_topic(topic: str) -> str:
+    """The hidden topic a recorder writes ``topic``'s foreign messages on."""
+    return FOREIGN_PREFIX + topic
+
+
+def is_foreign_topic(topic: str) -> bool:
+    """Whether ``topic`` holds foreign messages (:func:`foreign_topic`)."""
+    return topic.startswith(FOREIGN_PREFIX + "/")
+
+
 def in_namespace(namespace: str, relative: str) -> str:
     """The absolute name of ``relative`` in ``namespace`` (absolute names stay as they are)."""
     if relative.startswith("/"):

@@ -20,15 +20,24 @@ from __future__ import annotations
 import array
 import hashlib
 import hmac
+import math
 import os
 import secrets
 import stat
 import struct
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from espo_ros.contract import COMMAND_BATCH_TYPE, RESET_TYPE, RUN_INFO_TYPE, STEP_BATCH_TYPE
+from espo_ros.contract import (
+    COMMAND_BATCH_TYPE,
+    POLICY_CHECKPOINT_TYPE,
+    RESET_TYPE,
+    RUN_INFO_TYPE,
+    STEP_BATCH_TYPE,
+    UPDATE_STATS_TYPE,
+)
 from espo_ros.wire.schema import field_names
 
 KEY_BYTES = 32
@@ -68,6 +77,8 @@ SIGNED_LEAD: dict[str, tuple[str, ...]] = {
     RESET_TYPE + "_Request": ("session_id", "learner_id"),
     RESET_TYPE + "_Response": ("session_id",),
     RUN_INFO_TYPE: ("session_id", "learner_id", "authenticated", "metadata_json"),
+    UPDATE_STATS_TYPE: ("session_id",),
+    POLICY_CHECKPOINT_TYPE: ("session_id",),
 }
 """Per signed type, the fields its MAC covers first (:func:`signed_fields`)."""
 COMMAND_SIGNED = signed_fields(COMMAND_BATCH_TYPE, SIGNED_LEAD[COMMAND_BATCH_TYPE])
@@ -77,6 +88,10 @@ RESET_RESPONSE_SIGNED = signed_fields(RESET_TYPE + "_Response",
                                       SIGNED_LEAD[RESET_TYPE + "_Response"])
 RUN_INFO_SIGNED = signed_fields(RUN_INFO_TYPE, SIGNED_LEAD[RUN_INFO_TYPE])
 """RunInfo's signed fields (the run key's MAC, as commands are signed)."""
+STATS_SIGNED = signed_fields(UPDATE_STATS_TYPE, SIGNED_LEAD[UPDATE_STATS_TYPE])
+POLICY_SIGNED = signed_fields(POLICY_CHECKPOINT_TYPE, SIGNED_LEAD[POLICY_CHECKPOINT_TYPE])
+"""The learner's outputs that the record, ``espo eval``, ``espo report`` and policy_node
+trust: signed in the run's session as its commands are."""
 
 
 class KeyFileError(ValueError):
@@ -114,7 +129,26 @@ def read_key_file(path: str | Path) -> bytes:
     if len(key) < KEY_BYTES:
         raise KeyFileError(f"the key file {path} holds {len(key)} bytes: expected at least "
                            f"{KEY_BYTES}")
+    if (bits := key_entropy_bits(key)) < MIN_KEY_BITS:
+        raise KeyFileError(f"the key file {path} holds a key of too little entropy (about "
+                           f"{bits:.0f} bits, e.g. a repeated byte or a short word repeated): "
+                           f"expected at least {MIN_KEY_BITS} bits, such as {KEY_BYTES} random "
+                           "bytes (`head -c 32 /dev/urandom`)")
     return key
+
+
+MIN_KEY_BITS = 128
+"""The least entropy a run key may show (its bytes' empirical entropy times its length).
+32 random bytes show about 156 bits; of 200,000 draws none showed under 139."""
+
+
+def key_entropy_bits(key: bytes) -> float:
+    """The empirical (Shannon) entropy of ``key``'s byte frequencies times its length: an
+    all-zero or repeated-pattern key shows next to nothing, random bytes about 5 bits each
+    over 32 bytes (the frequency estimate of so few samples caps it at log2(32) = 5)."""
+    counts = Counter(key)
+    n = len(key)
+    return -n * sum(c / n * math.log2(c / n) for c in counts.values()) if n else 0.0
 
 
 def _value(message: Any, path: str) -> Any:

@@ -44,7 +44,7 @@ from espo_ros.envs.groups import describe_groups
 from espo_ros.presets import DEFAULT_TASK, task_of_config_file
 from espo_ros.protocol import Signer
 from espo_ros.record.metadata import run_metadata
-from espo_ros.ros.convert import policy_fields, run_info_msg, stats_msg, to_msg
+from espo_ros.ros.convert import policy_msg, run_info_msg, stats_msg
 from espo_ros.ros.node_help import declare_seconds
 from espo_ros.ros.node_main import NodeEntry, NodeRun, node_main
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
@@ -92,6 +92,7 @@ class LearnerNode(Node):
         self.policy_pub = self.create_publisher(PolicyCheckpoint, LEARNER_POLICY,
                                                 LATCHED_QOS)
         self.run_info_pub = self.create_publisher(RunInfo, LEARNER_RUN_INFO, LATCHED_QOS)
+        self.session_id, self.signer = 0, Signer(None)  # set by publish_run_info
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -157,20 +158,23 @@ class LearnerNode(Node):
     def publish_run_info(self, cfg: TrainConfig, session_id: int, signer: Signer) -> None:
         """What this run is, latched (a late recorder gets it): once the settings are
         resolved; the session id is the env's, fixed before its first reset."""
+        self.session_id, self.signer = session_id, signer  # for every later output too
         self.run_info_pub.publish(run_info_msg(
             run_metadata(cfg, "ros", sys.argv), session_id, self.get_fully_qualified_name(),
             self.get_clock().now().nanoseconds, signer))
 
     def publish_update(self, row: Metrics) -> None:
-        self.stats_pub.publish(stats_msg(row, self.get_clock().now().nanoseconds))
+        self.stats_pub.publish(stats_msg(row, self.get_clock().now().nanoseconds,
+                                         self.session_id, self.signer))
 
     def publish_policy(self, trainer: Trainer) -> None:
         from espo_ros.algo.checkpoint import FORMAT as CHECKPOINT_FORMAT  # torch: see train_with
         from espo_ros.algo.state import policy_payload  # torch: idem
 
         payload = policy_payload(trainer)  # safetensors of policy + normaliser, never pickle
-        self.policy_pub.publish(to_msg(PolicyCheckpoint, policy_fields(
-            trainer.epoch, CHECKPOINT_FORMAT, payload, self.get_clock().now().nanoseconds)))
+        self.policy_pub.publish(policy_msg(
+            trainer.epoch, CHECKPOINT_FORMAT, payload, self.get_clock().now().nanoseconds,
+            self.session_id, self.signer))
 
     def flush_publishers(self, timeout: float = 5.0) -> None:
         """Waits (bounded) until subscribers such as the recorder have the last messages."""

@@ -7,11 +7,13 @@ with the ROS-free RunRecorder, flushes on a timer, fsyncs when a policy arrives,
 finishes on SIGINT/SIGTERM (ignoring further ones until the file is done), and reports per
 topic what it received, wrote, found missing in the step sequence of the run's own session
 and received from outside it (foreign: other sessions; with key_file also messages without
-the run key's MAC). The run's session and metadata come from the learner's latched
-learner/run_info (RunInfo); with no metadata_file (ros2 run, ros2 launch) that is the
-record's espo_run metadata. A failed write (disk full, file size limit, I/O error) ends it
-with one line naming the file and exit status 5; the timer touches heartbeat_file, so a
-launcher can tell a hung recorder from a quiet run.
+the run key's MAC). A foreign learner output (UpdateStats, PolicyCheckpoint, RunInfo: what
+the record's readers trust) is written on a hidden topic of its own,
+``/_foreign<topic>``, never on the run's. The run's session and metadata come from the
+learner's latched learner/run_info (RunInfo); with no metadata_file (ros2 run, ros2
+launch) that is the record's espo_run metadata. A failed write (disk full, file size
+limit, I/O error) ends it with one line naming the file and exit status 5; the timer
+touches heartbeat_file, so a launcher can tell a hung recorder from a quiet run.
 """
 
 from __future__ import annotations
@@ -33,17 +35,26 @@ from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
     EXIT_OK,
     EXIT_RECORD_FAILED,
-    LEARNER_POLICY,
+    POLICY_CHECKPOINT_TYPE,
     RECORDER_HISTORY,
     RECORDING_REPORT,
     RUN_INFO_TYPE,
     RUN_METADATA,
     STEP_BATCH_TYPE,
+    UPDATE_STATS_TYPE,
     QosProfile,
     Topic,
+    foreign_topic,
     run_topics,
 )
-from espo_ros.protocol import COMMAND_SIGNED, RUN_INFO_SIGNED, STEP_SIGNED, Signer
+from espo_ros.protocol import (
+    COMMAND_SIGNED,
+    POLICY_SIGNED,
+    RUN_INFO_SIGNED,
+    STATS_SIGNED,
+    STEP_SIGNED,
+    Signer,
+)
 from espo_ros.record.bag import finish_record
 from espo_ros.record.loss_report import GapTracker
 from espo_ros.record.metadata import metadata_of_run_info
@@ -110,6 +121,7 @@ class RecorderNode(Node):
         self.run_session: int | None = None  # from the first accepted run info
         self.warned_unsigned = False
         self.channels: dict[str, int] = {}
+        self.written_as: dict[str, str] = {}  # topic in the file -> topic it arrived on
         self.topics = run_topics(list(self.get_parameter("sim_namespaces").value),
                                  learner_namespace=self.get_namespace())
         self.declare_parameter("extra_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
@@ -135,16 +147,18 @@ class RecorderNode(Node):
         self.create_timer(flush_period, self._on_timer)
         self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
 
-    def _channel(self, topic: Topic) -> int:
+    def _channel(self, topic: Topic, foreign: bool = False) -> int:
         """Created at the first message, when the publishers' offered QoS can be asked."""
-        if topic.name not in self.channels:
+        name = foreign_topic(topic.name) if foreign else topic.name
+        if name not in self.channels:
             infos = self.get_publishers_info_by_topic(topic.name)
             qos_yaml = (qos_profiles_yaml([offered_profile(i.qos_profile) for i in infos])
                         if infos else qos_profiles_yaml([topic.qos]))
             type_hash = str(infos[0].topic_type_hash) if infos else None
-            self.channels[topic.name] = self.writer.add_channel(
-                topic.name, topic.type_name, qos_yaml, type_hash=type_hash)
-        return self.channels[topic.name]
+            self.channels[name] = self.writer.add_channel(
+                name, topic.type_name, qos_yaml, type_hash=type_hash)
+            self.written_as[name] = topic.name
+        return self.channels[name]
 
     def _callback(self, topic: Topic):
         signed = SIGNED.get(topic.type_name)
@@ -153,41 +167,58 @@ class RecorderNode(Node):
         def on_message(data: bytes, info: dict) -> None:
             self.gaps.count(topic.name)
             if topic.type_name == RUN_INFO_TYPE:
-                self._on_run_info(topic, deserialize_message(data, cls))
+                own = self._on_run_info(topic, deserialize_message(data, cls))
             else:
-                session, seq = sequence_key(topic.type_name, data)
-                # The MAC is checked (a deserialisation and an HMAC, ~0.1-0.2 ms) only where
-                # it decides something: another session's message is foreign anyway.
-                if (signed is not None and self.signer.enabled
-                        and self.run_session in (None, session)
-                        and not self.signer.verify(topic.type_name,
-                                                   deserialize_message(data, cls), signed)):
-                    self.gaps.reject(topic.name)  # not the run's: no step of its sequence
-                elif seq is not None:
-                    self.gaps.sequence(topic.name, seq, session if signed else None)
+                own = self._judge(topic, data, cls, signed)
             # Everything that arrived is written, foreign messages too: the record is
-            # evidence; the report says which were the run's.
-            self.writer.write(self._channel(topic), data, int(info["received_timestamp"]),
-                              int(info["source_timestamp"]))
-            if topic.name.endswith(LEARNER_POLICY):
+            # evidence; the report says which were the run's. A learner output that is not
+            # the run's goes to its hidden foreign topic, where no reader takes it.
+            learner_output = topic.type_name in LEARNER_OUTPUTS
+            self.writer.write(self._channel(topic, foreign=learner_output and not own), data,
+                              int(info["received_timestamp"]), int(info["source_timestamp"]))
+            if own and topic.type_name == POLICY_CHECKPOINT_TYPE:
                 self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
         return on_message
 
-    def _on_run_info(self, topic: Topic, msg) -> None:
+    def _judge(self, topic: Topic, data: bytes, cls, signed: tuple[str, ...] | None) -> bool:
+        """Whether a message is the run's own, counted as such (its step in the sequence) or
+        as foreign: another session than the run info's, or a missing or wrong MAC."""
+        if topic.type_name == POLICY_CHECKPOINT_TYPE:  # rare and numbered by no sequence
+            msg = deserialize_message(data, cls)
+            session, seq = msg.session_id, None
+        else:
+            msg, (session, seq) = None, sequence_key(topic.type_name, data)
+        # The MAC is checked (a deserialisation and an HMAC, ~0.1-0.2 ms) only where it
+        # decides something: another session's message is foreign anyway.
+        if (signed is not None and self.signer.enabled
+                and self.run_session in (None, session)
+                and not self.signer.verify(topic.type_name,
+                                           msg or deserialize_message(data, cls), signed)):
+            self.gaps.reject(topic.name)  # not the run's: no step of its sequence
+            return False
+        if seq is not None:
+            self.gaps.sequence(topic.name, seq, session if signed else None)
+        if signed is None or self.run_session in (None, session):
+            return True
+        if seq is None:  # a sequence's foreign sessions are counted in the report
+            self.gaps.reject(topic.name)
+        return False
+
+    def _on_run_info(self, topic: Topic, msg) -> bool:
         """The run's session and metadata: the first run info accepted (signed with the run
         key when key_file is set) names the run; any later one of another session is
         foreign (a second learner, a rogue)."""
         if not self.signer.verify(RUN_INFO_TYPE, msg, RUN_INFO_SIGNED) or (
                 self.run_session is not None and msg.session_id != self.run_session):
             self.gaps.reject(topic.name)
-            return
+            return False
         try:
             meta = metadata_of_run_info(msg.metadata_json, msg.session_id, msg.learner_id,
                                         base=self.file_metadata)
         except ValueError as err:
             self.get_logger().warn(f"ignoring run info of {msg.learner_id}: {err}")
             self.gaps.reject(topic.name)
-            return
+            return False
         if self.run_session is None:
             self.get_logger().info(f"run session {msg.session_id:016x} of {msg.learner_id}")
         self.run_session = msg.session_id
@@ -197,6 +228,7 @@ class RecorderNode(Node):
                 "the run signs its messages but this recorder has no key_file: a forged "
                 "message with the run's session id would be counted as the run's")
         self.writer.add_metadata(RUN_METADATA, meta)  # now: a crash keeps it too
+        return True
 
     def _take_all(self) -> None:
         """Everything that has arrived, written in order of arrival."""
@@ -219,7 +251,12 @@ class RecorderNode(Node):
         """The loss report, written into the file with its summary and footer."""
         if not self.writer.finished:
             self._take_all()  # what arrived since the last take: the learner's last messages
-        report = self.gaps.report(self.writer.message_counts, self.run_session)
+        # A foreign topic's messages arrived on the run's topic: counted there, as written.
+        written: dict[str, int] = {}
+        for name, count in self.writer.message_counts.items():
+            arrived_on = self.written_as.get(name, name)
+            written[arrived_on] = written.get(arrived_on, 0) + count
+        report = self.gaps.report(written, self.run_session)
         if not self.writer.finished:
             self.writer.add_metadata(RECORDING_REPORT, report)
             finish_record(self.writer)  # and metadata.yaml when output is a bag's file
@@ -256,8 +293,12 @@ def _not_called(_data: bytes) -> None:
     raise AssertionError("taken by RecorderNode._take_all, never by an executor")
 
 
-SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED}
+SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED,
+          UPDATE_STATS_TYPE: STATS_SIGNED, POLICY_CHECKPOINT_TYPE: POLICY_SIGNED}
 """The session-scoped types and their signed fields (what a MAC check deserialises)."""
+LEARNER_OUTPUTS = frozenset({UPDATE_STATS_TYPE, POLICY_CHECKPOINT_TYPE, RUN_INFO_TYPE})
+"""What readers of a record trust (espo eval, espo report, policy_node): a foreign one is
+written on its foreign topic (:func:`espo_ros.contract.foreign_topic`)."""
 
 
 def hold_stop_signals() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import array
 import os
+import secrets
 import stat
 from pathlib import Path
 
@@ -14,10 +15,12 @@ from espo_ros.contract import COMMAND_BATCH_TYPE, STEP_BATCH_TYPE
 from espo_ros.envs.vector_env import VectorStep
 from espo_ros.protocol import (
     COMMAND_SIGNED,
+    MIN_KEY_BITS,
     STEP_SIGNED,
     KeyFileError,
     Lease,
     Signer,
+    key_entropy_bits,
     new_session_id,
     read_key_file,
     write_key_file,
@@ -145,6 +148,23 @@ def test_the_key_file_is_private_fresh_and_checked(tmp_path: Path) -> None:
         read_key_file(short)
     with pytest.raises(KeyFileError, match="cannot read"):
         read_key_file(tmp_path / "missing.key")
+
+
+@pytest.mark.parametrize("key", [bytes(32), b"\xff" * 64, b"password" * 4,
+                                 secrets.token_hex(16).encode()],
+                         ids=["all-zero", "one-byte", "word-repeated", "hex-of-16-bytes"])
+def test_a_key_of_too_little_entropy_is_refused(tmp_path: Path, key: bytes) -> None:
+    path = tmp_path / "weak.key"
+    path.write_bytes(key)
+    os.chmod(path, 0o600)
+    with pytest.raises(KeyFileError, match="too little entropy .*expected at least 128 bits"):
+        read_key_file(path)
+
+
+def test_random_keys_clear_the_entropy_bar_with_room() -> None:
+    bits = [key_entropy_bits(secrets.token_bytes(32)) for _ in range(20000)]
+    assert min(bits) > MIN_KEY_BITS + 8  # 200,000 draws: none under 139
+    assert key_entropy_bits(secrets.token_hex(32).encode()) > MIN_KEY_BITS  # 64 hex digits
 
 
 def test_session_ids_are_random_and_never_zero() -> None:

@@ -15,47 +15,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from mcap.reader import make_reader
 
 from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint, load_checkpoint
 from espo_ros.algo.networks import GaussianPolicy
 from espo_ros.algo.normalizer import RunningNormalizer
 from espo_ros.config import TrainConfig
-from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.tasks import make_safe_env
 from espo_ros.record.bag import resolve_record
-from espo_ros.record.reader import QuietDecoderFactory, RecordError, require_complete
+from espo_ros.record.policies import LAST, run_policies
+from espo_ros.record.reader import RecordError
 from espo_ros.run.evaluate import stored_config
-
-LAST = -1
-"""``epoch`` for the last PolicyCheckpoint of a record."""
 
 
 def _record_policy(path: Path, epoch: int) -> tuple[dict[str, torch.Tensor], dict, str]:
-    """The PolicyCheckpoint of ``epoch`` (LAST: the last one) of a finished record."""
-    topics = require_complete(path).topics_of_type(POLICY_CHECKPOINT_TYPE)
-    found: tuple[bytes, str, int] | None = None
-    epochs: list[int] = []
-    try:
-        with open(path, "rb") as f:
-            # CRCs checked: a damaged chunk is an error, never a policy decoded from garbage.
-            reader = make_reader(f, validate_crcs=True,
-                                 decoder_factories=[QuietDecoderFactory()])
-            for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
-                                                                   log_time_order=True):
-                epochs.append(int(msg.epoch))
-                if epoch == LAST or int(msg.epoch) == epoch:
-                    found = (bytes(msg.data), channel.topic, int(msg.epoch))
-    except Exception as exc:  # noqa: BLE001 - CRC, decompression or CDR errors: a damaged file
-        raise RecordError(f"{path} is damaged ({type(exc).__name__}: {exc}); `espo recover "
-                          f"{path} -o FIXED.mcap` keeps what is readable") from None
-    if not epochs:
-        raise CheckpointError(f"{path} holds no {POLICY_CHECKPOINT_TYPE} message: no policy "
-                              "to deploy")
-    if found is None:
-        raise CheckpointError(f"{path} has no policy of epoch {epoch}; it holds epochs "
-                              f"{epochs[0]}..{epochs[-1]} (policy_epoch -1: the last)")
-    data, topic, got = found
+    """The run's own PolicyCheckpoint of ``epoch`` (LAST: the last one) of a finished record."""
+    found = run_policies(path, epoch)
+    if found.chosen is None:
+        raise CheckpointError(found.missing(epoch) + ": no policy to deploy")
+    data, topic, got = found.chosen
     source = f"{path}:{topic} epoch {got}"
     tensors, meta = decode_checkpoint(data, source=source)
     return tensors, meta, source

@@ -129,11 +129,14 @@ def spec_fields(env: SafeVectorEnv, seed: int, sim_id: str,
     }, stamp_ns)
 
 
-def stats_fields(row: Mapping[str, Any], stamp_ns: int | None = None) -> Fields:
+def stats_fields(row: Mapping[str, Any], stamp_ns: int | None = None,
+                 session_id: int = 0) -> Fields:
     """UpdateStats of one metrics row: the typed fields, mode, and every numeric metric in
-    ``keys``/``values`` in the row's order (string metrics are not repeated there)."""
+    ``keys``/``values`` in the row's order (string metrics are not repeated there), in the
+    run's ``session_id`` (0: in-process)."""
     fields: Fields = {name: _STATS_FIELD_TYPES[name](row[metric])
                       for name, metric in STATS_FIELD_METRICS.items()}
+    fields["session_id"] = int(session_id)
     fields["mode"] = str(row[MODE_METRIC])
     numeric = [(k, v) for k, v in row.items() if not isinstance(v, str)]
     fields["keys"] = [k for k, _ in numeric]
@@ -142,10 +145,11 @@ def stats_fields(row: Mapping[str, Any], stamp_ns: int | None = None) -> Fields:
 
 
 def policy_fields(epoch: int, format_name: str, data: bytes,
-                  stamp_ns: int | None = None) -> Fields:
-    """PolicyCheckpoint: ``data`` (the payload bytes, e.g. safetensors) in ``format_name``."""
-    return _stamped({"epoch": int(epoch), "format": format_name,
-                     "data": array.array("B", data)}, stamp_ns)
+                  stamp_ns: int | None = None, session_id: int = 0) -> Fields:
+    """PolicyCheckpoint: ``data`` (the payload bytes, e.g. safetensors) in ``format_name``,
+    in the run's ``session_id`` (0: in-process)."""
+    return _stamped({"session_id": int(session_id), "epoch": int(epoch),
+                     "format": format_name, "data": array.array("B", data)}, stamp_ns)
 
 
 def run_info_fields(metadata: dict[str, str], session_id: int, learner_id: str,

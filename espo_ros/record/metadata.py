@@ -16,6 +16,7 @@ import sys
 import time
 from importlib import metadata as importlib_metadata
 from pathlib import Path
+from typing import Any
 
 from espo_ros.config import TrainConfig
 from espo_ros.float_kernels import FLOAT_KERNELS
@@ -100,3 +101,19 @@ def metadata_of_run_info(metadata_json: str, session_id: int, learner_id: str,
     out = {str(k): str(v) for k, v in (base if base is not None else meta).items()}
     out.update(session_id=f"{session_id:016x}", learner_id=learner_id)
     return out
+
+
+def run_session(meta: dict[str, str]) -> int | None:
+    """The run's session id of an ``espo_run`` record (None: a record that names none)."""
+    try:
+        return int(meta["session_id"], 16)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def of_the_run(msg: Any, session: int | None) -> bool:
+    """Whether a decoded learner output (UpdateStats, PolicyCheckpoint) is the run's own by
+    its session id. True where either side names none: a record that names no session, or
+    a message of a definition from before the outputs carried one (older records)."""
+    got = getattr(msg, "session_id", None)
+    return session is None or got is None or int(got) == session

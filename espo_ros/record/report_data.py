@@ -27,9 +27,11 @@ from espo_ros.contract import (
     RUN_METADATA,
     UPDATE_STATS_TYPE,
     in_namespace,
+    is_foreign_topic,
 )
 from espo_ros.record.bag import record_name
 from espo_ros.record.fields import MODE_METRIC, SAMPLE_TIMING_METRIC, STATS_FIELD_METRICS
+from espo_ros.record.metadata import of_the_run, run_session
 from espo_ros.record.reader import McapInfo, QuietDecoderFactory, inspect
 
 STATS_TYPE = UPDATE_STATS_TYPE
@@ -132,7 +134,9 @@ def stats_topic(path: Path, info: McapInfo, topic: str | None = None) -> str:
             raise ValueError(f"{path}: no {STATS_TYPE} messages on {topic} "
                              f"(topics in the file: {found})")
         return topic
-    candidates = [t for t in info.topics_of_type(STATS_TYPE) if info.topics[t].message_count]
+    # A recorder writes stats that are not the run's on a foreign topic: never a candidate.
+    candidates = [t for t in info.topics_of_type(STATS_TYPE)
+                  if info.topics[t].message_count and not is_foreign_topic(t)]
     if not candidates:
         raise ValueError(
             f"{path}: no {STATS_TYPE} messages on any topic (a learner publishes them on "
@@ -194,7 +198,9 @@ def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
     """
     path = Path(path)
     topic, meta = _check_recording(path, topic)
+    session = run_session(meta)
     rows: list[Row] = []
+    others = 0
     # The summary's schemas have no CRC: a damaged one fails in the rosidl parser (quiet
     # here), which is a damaged record, not a crash.
     with path.open("rb") as f:
@@ -202,11 +208,18 @@ def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
         try:
             for _, _, _, msg in reader.iter_decoded_messages(topics=[topic],
                                                              log_time_order=True):
-                rows.append(row_from_msg(msg, meta))
+                if of_the_run(msg, session):
+                    rows.append(row_from_msg(msg, meta))
+                else:  # another session's (a replay, a rogue) on the run's topic
+                    others += 1
         except Exception as exc:  # noqa: BLE001 - any parser or decoder error: damage
             raise ValueError(f"{path}: the {topic} messages do not decode with the schema the "
                              f"record holds ({type(exc).__name__}: {exc}); the record is "
                              "damaged") from None
+    if others and not rows:
+        raise ValueError(f"{path}: none of the {others} {STATS_TYPE} messages on {topic} is "
+                         f"of the run's session {session:016x} (espo_run session_id); the "
+                         "record holds no update of its own run")
     return RunData(path=path, meta=meta, rows=rows, stats_topic=topic)
 
 

@@ -14,11 +14,32 @@ from typing import Any, TypeVar
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from espo_msgs.msg import CommandBatch, EnvSpec, RunInfo, StepBatch, UpdateStats
+from espo_msgs.msg import (
+    CommandBatch,
+    EnvSpec,
+    PolicyCheckpoint,
+    RunInfo,
+    StepBatch,
+    UpdateStats,
+)
 
-from espo_ros.contract import COMMAND_BATCH_TYPE, RUN_INFO_TYPE, STEP_BATCH_TYPE
+from espo_ros.contract import (
+    COMMAND_BATCH_TYPE,
+    POLICY_CHECKPOINT_TYPE,
+    RUN_INFO_TYPE,
+    STEP_BATCH_TYPE,
+    UPDATE_STATS_TYPE,
+)
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
-from espo_ros.protocol import COMMAND_SIGNED, NO_SESSION, RUN_INFO_SIGNED, STEP_SIGNED, Signer
+from espo_ros.protocol import (
+    COMMAND_SIGNED,
+    NO_SESSION,
+    POLICY_SIGNED,
+    RUN_INFO_SIGNED,
+    STATS_SIGNED,
+    STEP_SIGNED,
+    Signer,
+)
 from espo_ros.record.fields import (  # noqa: F401 - f64, policy_fields: the nodes' helpers too
     command_fields,
     f64,
@@ -209,8 +230,24 @@ def diagnostic_msg(name: str, hardware_id: str, message: str, values: Mapping[st
     return diag
 
 
-def stats_msg(row: Mapping[str, Any], stamp_ns: int | None = None) -> UpdateStats:
-    return to_msg(UpdateStats, stats_fields(row, stamp_ns))
+def stats_msg(row: Mapping[str, Any], stamp_ns: int, session_id: int,
+              signer: Signer) -> UpdateStats:
+    """learner/stats of one update, in the run's session and signed under the run key when
+    there is one: a recorder, and so every reader of the record, takes no other."""
+    fields = stats_fields(row, stamp_ns, session_id)
+    if signer.enabled:
+        signer.sign(UPDATE_STATS_TYPE, fields, STATS_SIGNED)
+    return to_msg(UpdateStats, fields)
+
+
+def policy_msg(epoch: int, format_name: str, data: bytes, stamp_ns: int, session_id: int,
+               signer: Signer) -> PolicyCheckpoint:
+    """learner/policy after an update, in the run's session and signed as :func:`stats_msg`
+    (what espo eval and policy_node deploy from a record)."""
+    fields = policy_fields(epoch, format_name, data, stamp_ns, session_id)
+    if signer.enabled:
+        signer.sign(POLICY_CHECKPOINT_TYPE, fields, POLICY_SIGNED)
+    return to_msg(PolicyCheckpoint, fields)
 
 
 def run_info_msg(metadata: dict[str, str], session_id: int, learner_id: str,

@@ -11,36 +11,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from mcap.reader import make_reader
 
 from espo_ros.algo.checkpoint import CheckpointError, decode_checkpoint
 from espo_ros.algo.networks import GaussianPolicy
 from espo_ros.algo.normalizer import RunningNormalizer
 from espo_ros.config import ConfigError, TrainConfig, build_config
 from espo_ros.config_ranges import SEED_LIMIT
-from espo_ros.contract import POLICY_CHECKPOINT_TYPE
 from espo_ros.envs.vector_env import SafeVectorEnv
-from espo_ros.record.reader import QuietDecoderFactory, RecordError, require_complete
+from espo_ros.record.policies import LAST, run_policies
 
 
 def last_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
-    """The last PolicyCheckpoint of a record: (tensors, metadata with the run config)."""
-    topics = require_complete(path).topics_of_type(POLICY_CHECKPOINT_TYPE)
-    data, topic = None, None
-    try:
-        with open(path, "rb") as f:
-            # CRCs checked: a damaged chunk is an error, never a policy decoded from garbage.
-            reader = make_reader(f, validate_crcs=True,
-                                 decoder_factories=[QuietDecoderFactory()])
-            for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
-                                                                   log_time_order=True):
-                data, topic = bytes(msg.data), channel.topic
-    except Exception as exc:  # noqa: BLE001 - CRC, decompression or CDR errors: a damaged file
-        raise RecordError(f"{path} is damaged ({type(exc).__name__}: {exc}); `espo recover "
-                          f"{path} -o FIXED.mcap` keeps what is readable") from None
-    if data is None:
-        raise CheckpointError(f"{path} holds no {POLICY_CHECKPOINT_TYPE} message: "
-                              "nothing to evaluate")
+    """The run's own last PolicyCheckpoint of a record: (tensors, metadata with the run
+    config)."""
+    found = run_policies(path, LAST)
+    if found.chosen is None:
+        raise CheckpointError(found.missing(LAST) + ": nothing to evaluate")
+    data, topic, _ = found.chosen
     return decode_checkpoint(data, source=f"{path}:{topic}")
 
 

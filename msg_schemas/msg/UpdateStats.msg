@@ -1,5 +1,6 @@
 # Statistics of one learner update (learner/stats).
 std_msgs/Header header           # stamp of the update
+uint64 session_id                # the run's session with its sims (0: none, in-process)
 uint32 epoch                     # epoch number
 string mode                      # update mode chosen this epoch (e.g. reward, cost, both)
 float64 conflict_cosine          # cosine between reward and cost gradients
@@ -13,3 +14,4 @@ float64 kl                       # KL divergence between old and new policy
 uint64 total_env_steps           # environment steps so far
 string[] keys                    # names of further scalars (losses, timings)
 float64[] values                 # their values, same length as keys
+uint8[] mac                      # HMAC-SHA256 under the run key (empty: unsigned)

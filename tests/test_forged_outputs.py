@@ -1,0 +1,167 @@
+"""A stranger on the domain cannot decide what a run's record says or what gets deployed.
+
+Real DDS, real nodes: sim, learner and two recorders (one with the run key, one without) in
+their own namespace, and a rogue in this test process that copies the run's session id from
+its signed commands and publishes learner outputs of its own: PolicyCheckpoints of epoch 999
+carrying a real policy, and UpdateStats of epoch 4e9, with the run's session and a made-up
+MAC, and with another session (what `espo replay` of an older record sends).
+"""
+
+from __future__ import annotations
+
+import secrets
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import node_executable
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from espo_ros.contract import POLICY_CHECKPOINT_TYPE, foreign_topic
+from espo_ros.protocol import POLICY_SIGNED, Signer, read_key_file, write_key_file
+from espo_ros.record.loss_report import parse_report_line
+from espo_ros.record.policies import run_policies
+from espo_ros.record.reader import inspect
+from espo_ros.record.report_data import load_run
+
+pytestmark = pytest.mark.ros
+
+NS = "/t_forged"
+FORGED_EPOCH = 999
+FORGED_STATS_EPOCH = 4_000_000_000
+OTHER_SESSION = 0x0DDBA11
+
+
+class Rogue:
+    """Waits for the run's session (its signed commands) and its first policy, then publishes
+    forged policies and stats until stopped."""
+
+    def __init__(self, node, key: bytes):
+        from espo_msgs.msg import CommandBatch, PolicyCheckpoint, UpdateStats
+
+        from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS, STEP_QOS
+
+        self.signer = Signer(key)
+        self.session = 0
+        self.genuine: list = []  # the learner's policies, as the test saw them (MAC checked)
+        self.sent = 0
+        self.stop = threading.Event()
+        node.create_subscription(CommandBatch, f"{NS}/learner/command", self._on_command,
+                                 STEP_QOS)
+        node.create_subscription(PolicyCheckpoint, f"{NS}/learner/policy", self._on_policy,
+                                 LATCHED_QOS)
+        self.policy_pub = node.create_publisher(PolicyCheckpoint, f"{NS}/learner/policy",
+                                                LATCHED_QOS)
+        self.stats_pub = node.create_publisher(UpdateStats, f"{NS}/learner/stats", STATS_QOS)
+        self.thread = threading.Thread(target=self._flood, daemon=True)
+
+    def _on_command(self, msg) -> None:
+        if msg.mac and not self.session:
+            self.session = msg.session_id
+
+    def _on_policy(self, msg) -> None:
+        if self.signer.verify(POLICY_CHECKPOINT_TYPE, msg, POLICY_SIGNED):
+            self.genuine.append(msg)
+
+    def _flood(self) -> None:
+        from espo_msgs.msg import PolicyCheckpoint, UpdateStats
+
+        while not (self.session and self.genuine) and not self.stop.is_set():
+            time.sleep(0.01)
+        weights = bytes(self.genuine[0].data) if self.genuine else b""  # a real policy
+        while not self.stop.is_set():
+            for session, mac in ((self.session, list(secrets.token_bytes(32))),
+                                 (OTHER_SESSION, [])):
+                self.policy_pub.publish(PolicyCheckpoint(
+                    session_id=session, epoch=FORGED_EPOCH, format="espo-safetensors-v1",
+                    data=weights, mac=mac))
+                self.stats_pub.publish(UpdateStats(
+                    session_id=session, epoch=FORGED_STATS_EPOCH, mode="reward",
+                    ep_ret=1e6, ep_cost=0.0, keys=["Metrics/EpRet"], values=[1e6], mac=mac))
+                self.sent += 2
+            time.sleep(0.05)
+
+    def __enter__(self) -> Rogue:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
+def topics_of(path: Path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append(msg)
+    return out
+
+
+def report_counts(path: Path) -> dict[str, dict[str, int]]:
+    report = inspect(path).metadata["espo_recording"]
+    return {topic: parse_report_line(line) for topic, line in report.items()}
+
+
+def test_forged_policies_and_stats_leave_the_record_and_espo_eval_as_the_runs(
+        procs, ros_node, tmp_path: Path) -> None:
+    key_file = write_key_file(tmp_path / "run.key")
+    keyed, plain = tmp_path / "keyed.mcap", tmp_path / "plain.mcap"
+    recorders = [procs([node_executable("recorder_node"), "--ros-args", "-r", f"__ns:={NS}",
+                        "-p", f"output:={out}", "-p", "flush_period:=0.2", *extra])
+                 for out, extra in ((keyed, ["-p", f"key_file:={key_file}"]), (plain, []))]
+    for rec in recorders:
+        rec.wait_for("recording", timeout=60)
+    with Rogue(ros_node, read_key_file(key_file)) as rogue:
+        procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={NS}",
+               "-p", "num_envs:=4", "-p", f"key_file:={key_file}"])
+        learner = procs([node_executable("learner_node"), "--ros-args", "-r", f"__ns:={NS}",
+                         "-p", f"run_dir:={tmp_path / 'run'}", "-p", f"key_file:={key_file}",
+                         "-p", "steps_per_epoch:=800", "-p", "critic_iters:=1",
+                         "-p", "epochs:=3", "-p", "wait_for_recorder:=true"])
+        assert learner.wait(timeout=300) == 0, learner.output
+        time.sleep(0.5)  # forged messages after the run's last ones, too
+        for rec in recorders:
+            rec.stop()
+            assert rec.popen.returncode == 0, rec.output
+    assert rogue.sent >= 8 and len(rogue.genuine) >= 2, (rogue.sent, len(rogue.genuine))
+    last = rogue.genuine[-1]
+
+    # With the run key: every forged output is on its foreign topic, counted as foreign,
+    # and nothing of the run is lost or missing.
+    topics = topics_of(keyed)
+    assert [s.epoch for s in topics[f"{NS}/learner/stats"]] == [0, 1, 2]
+    assert {p.epoch for p in topics[f"{NS}/learner/policy"]} == {m.epoch for m in rogue.genuine}
+    assert {s.epoch for s in topics[foreign_topic(f"{NS}/learner/stats")]} == {
+        FORGED_STATS_EPOCH}
+    assert {p.epoch for p in topics[foreign_topic(f"{NS}/learner/policy")]} == {FORGED_EPOCH}
+    counts = report_counts(keyed)
+    assert foreign_topic(f"{NS}/learner/stats") not in counts  # counted where it arrived
+    for topic in ("learner/stats", "learner/policy"):
+        c = counts[f"{NS}/{topic}"]
+        assert c["written"] == c["received"] and c["missing_in_sequence"] == 0, c
+        assert c["foreign"] >= 4, c
+    # What a reader of the record takes: the run's last policy and its three updates.
+    chosen = run_policies(keyed).chosen
+    assert chosen is not None and chosen[2] == last.epoch and chosen[0] == bytes(last.data)
+    rows = load_run(keyed).rows
+    assert len(rows) == 3 and all(r["Metrics/EpRet"] != 1e6 for r in rows)
+    info = subprocess.run([sys.executable, "-m", "espo_ros.cli", "info", str(keyed)],
+                          capture_output=True, text=True, timeout=120)
+    assert info.returncode == 0 and "Updates:           3 of 3" in info.stdout, info.stdout
+    evaluated = subprocess.run([sys.executable, "-m", "espo_ros.cli", "eval", str(keyed),
+                                "--episodes", "1"], capture_output=True, text=True,
+                               timeout=300)
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert f"epoch {FORGED_EPOCH}" not in evaluated.stdout + evaluated.stderr
+
+    # Without the key the session still tells a replayed record's outputs from the run's.
+    plain_topics = topics_of(plain)
+    assert {s.session_id for s in plain_topics[foreign_topic(f"{NS}/learner/stats")]} >= {
+        OTHER_SESSION}
+    assert OTHER_SESSION not in {p.session_id for p in plain_topics[f"{NS}/learner/policy"]}
