@@ -196,6 +196,9 @@ def test_env_module_import_and_registration_errors_name_what_is_missing(tmp_path
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(TaskError, match="failed while importing: RuntimeError: no robot attached"):
         SafeVectorEnv("Mine-v0", 1, env_module="own_raises")
+    (tmp_path / "own_exits.py").write_text("import sys\nsys.exit(0)\n")
+    with pytest.raises(TaskError, match=r"'own_exits' called sys.exit\(0\) while importing"):
+        SafeVectorEnv("Mine-v0", 1, env_module="own_exits")
     module = env_module(tmp_path, monkeypatch, "own_other", "OwnOther-v0")
     with pytest.raises(TaskError, match="'Mine-v0' is not registered after importing own_other; "
                                         r".*\(it registered: OwnOther-v0\)"):
@@ -233,6 +236,32 @@ def test_a_non_mujoco_env_module_env_trains_and_checkpoints_in_process(tmp_path,
     assert done.returncode == 0, done.stdout + done.stderr
     assert "training espo on OwnPoint-v0 in-process" in done.stdout
     assert len(progress_rows(tmp_path / "run" / "progress.csv")) == 2
+
+
+@pytest.mark.parametrize(("ret", "said"), [
+    ("self.x.copy(), float('nan') if self.n > 150 else 0.0, False, False, {'cost': 0.0}",
+     "non-finite rewards (NaN or inf)"),
+    ("self.x.copy() + (np.inf if self.n > 150 else 0.0), 0.0, False, False, {'cost': 0.0}",
+     "non-finite observations (NaN or inf)"),
+], ids=["reward", "observation"])
+def test_an_env_that_turns_non_finite_mid_run_stops_it_in_one_line_keeping_the_record(
+        tmp_path, monkeypatch, ret, said):
+    """Over ROS the learner refuses such an answer; in-process the run stopped at exit 0
+    with EpRet nan. The step counter makes the first update good and the second bad."""
+    (tmp_path / "mods").mkdir()
+    counted = f"setattr(self, 'n', getattr(self, 'n', 0) + 1) or ({ret})"
+    module = env_module(tmp_path / "mods", monkeypatch, "own_nan", "OwnNan-v0", ret=counted)
+    done = espo_cli("train", "--inprocess", "--env-module", module, "--task", "OwnNan-v0",
+                    "--epochs", "3", "--steps-per-epoch", "200", "--num-envs", "2",
+                    "--out", "run", cwd=tmp_path, pythonpath=str(tmp_path / "mods"))
+    assert done.returncode == 2, done.stdout + done.stderr
+    *before, error = done.stderr.splitlines()  # before it: where the checkpoint is
+    assert error.startswith("espo: error: OwnNan-v0: env 0, 1 gave ") and said in error, error
+    assert not any("Traceback" in line or "error" in line for line in before), before
+    good = len(progress_rows(tmp_path / "run" / "progress.csv"))  # ESPO's 120-sample ones
+    assert good == 2
+    info = espo_cli("info", "run", cwd=tmp_path)  # the record is finished, not cut off
+    assert info.returncode == 0 and f"Updates:           {good} of 3" in info.stdout, info.stdout
 
 
 # ---------------------------------------------------------------- over ROS

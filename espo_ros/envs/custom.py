@@ -126,6 +126,10 @@ def _import(env_module: str, task: str) -> None:
         raise TaskError(f"env_module {env_module!r} cannot be imported ({err}); expected a "
                          "module on this Python's path (PYTHONPATH) that registers "
                          f"{task}") from None
+    except SystemExit as err:  # sys.exit() in a module would end espo train silently
+        raise TaskError(f"env_module {env_module!r} called sys.exit({err.code!r}) while "
+                         "importing; expected a module that registers its task and returns"
+                         ) from None
     except Exception as err:  # noqa: BLE001 - any failure of the user's module, in one line
         problem = " ".join(str(err).split())
         raise TaskError(f"env_module {env_module!r} failed while importing: "

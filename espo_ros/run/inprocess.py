@@ -36,6 +36,7 @@ from espo_ros.contract import (
     in_namespace,
     run_topics,
 )
+from espo_ros.envs.checked_env import CheckedVectorEnv
 from espo_ros.envs.groups import describe_groups
 from espo_ros.envs.vector_env import SafeVectorEnv, VectorStep
 from espo_ros.record.bag import finish_record
@@ -180,7 +181,9 @@ def train_inprocess(cfg: TrainConfig, out: str | Path | None = None,
 
 def _train_locked(cfg: TrainConfig, path: Path, resume: str | Path | None,
                   record: bool) -> int:
-    env = SafeVectorEnv(cfg.task, cfg.num_envs, env_module=cfg.env_module, model=cfg.model)
+    # Checked as a sim's answers are over ROS: a NaN from the env stops the run in one line.
+    env = CheckedVectorEnv(SafeVectorEnv(cfg.task, cfg.num_envs, env_module=cfg.env_module,
+                                         model=cfg.model))
     folder = RunFolder(path, cfg, resume=resume is not None)
     print(f"espo: training {cfg.algo} on {cfg.task} in-process ({cfg.num_envs} envs, "
           f"{describe_groups(cfg.groups, cfg.num_envs)}); run folder {path}", flush=True)
