@@ -189,6 +189,7 @@ def test_run_folder_is_readable_the_way_omnisafes_plotter_reads_it(tmp_path: Pat
     algo_cfgs.steps_per_epoch, and progress.csv's Train/Epoch, Metrics/EpRet, Metrics/EpCost."""
     trainer, rows = short_run(epochs=2)
     folder = RunFolder(tmp_path, trainer.cfg)
+    folder.write_config()  # as run_training does once the run is sure to train
     for row in rows:
         folder.write_row(row)
     folder.close()

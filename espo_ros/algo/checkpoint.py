@@ -49,8 +49,40 @@ def decode_checkpoint(data: bytes, source: str = "checkpoint"
     if raw_meta.get("format") != FORMAT:
         raise CheckpointError(f"{source} is safetensors but not an espo checkpoint "
                               f"(format {raw_meta.get('format')!r}, expected {FORMAT!r})")
-    meta = {k: json.loads(v) for k, v in raw_meta.items() if k != "format"}
+    try:
+        meta = {k: json.loads(v) for k, v in raw_meta.items() if k != "format"}
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{source}: its metadata is not the JSON espo writes ({err})"
+                              ) from None
+    check_contents(tensors, meta, source)
     return tensors, meta
+
+
+WEIGHTS = ("policy.", "normalizer.", "critic_r.", "critic_c.")
+"""The tensors an action or a value is computed from: finite in every checkpoint espo
+writes (a diverged update is skipped, never saved)."""
+COUNTERS = ("epoch", "total_steps", "next_samples", "skipped_updates")
+
+
+def check_contents(tensors: dict[str, torch.Tensor], meta: dict[str, Any], source: str
+                   ) -> None:
+    """Refuses crafted or damaged contents before anything is built from them: metadata of
+    the wrong kind (a config that is no object, an epoch that is no count) and non-finite
+    weights, which would load and then fail, or act on NaN, at the first action."""
+    config = meta.get("config", {})
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{source}: its metadata 'config' is a JSON "
+                              f"{type(config).__name__}; expected an object of settings")
+    for name in COUNTERS:
+        value = meta.get(name, 0)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise CheckpointError(f"{source}: its metadata {name!r} is {value!r}; expected a "
+                                  "count >= 0")
+    for name, tensor in tensors.items():
+        if (name.startswith(WEIGHTS) and tensor.is_floating_point()
+                and not bool(torch.isfinite(tensor).all())):
+            raise CheckpointError(f"{source}: tensor {name} holds non-finite values (NaN or "
+                                  "inf); expected the finite weights of a trained policy")
 
 
 def save_checkpoint(path: str | Path, tensors: dict[str, torch.Tensor],

@@ -264,4 +264,15 @@ def save_trainer(trainer: Trainer, path: str | Path) -> Path:
 def resume_trainer(trainer: Trainer, path: str | Path) -> bool:
     """Loads weights, optimisers, generators, counters and envs (see ``load_state``)."""
     tensors, meta = load_checkpoint(path)
-    return load_state(trainer, tensors, meta)
+    if "config" not in meta:
+        raise CheckpointError(f"{path}: its metadata has no 'config'; expected a checkpoint "
+                              "of `espo train` (checkpoint.safetensors of a run folder)")
+    try:
+        return load_state(trainer, tensors, meta)
+    except (KeyError, RuntimeError, TypeError, ValueError) as err:
+        if isinstance(err, (CheckpointError, ConfigError)):
+            raise
+        problem = " ".join(str(err).split())  # torch's size-mismatch message spans lines
+        raise CheckpointError(f"{path} does not fit this run's trainer ({type(err).__name__}: "
+                              f"{problem}); expected the checkpoint of a run with these "
+                              "settings") from None

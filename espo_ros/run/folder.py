@@ -64,8 +64,6 @@ class RunFolder:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
-        (self.path / "config.json").write_text(json.dumps(omnisafe_config(cfg.to_dict()),
-                                                          indent=2, default=str))
         self.csv_path = self.path / "progress.csv"
         self._header: list[str] | None = None
         if resume and self.csv_path.exists():
@@ -75,6 +73,12 @@ class RunFolder:
         else:
             self._file = self.csv_path.open("w", newline="")
         self._writer: csv.DictWriter | None = None
+
+    def write_config(self) -> None:
+        """config.json: written once the run is sure to train (a resume refused by its
+        checkpoint leaves the folder's config as it was)."""
+        (self.path / "config.json").write_text(json.dumps(omnisafe_config(self.cfg.to_dict()),
+                                                          indent=2, default=str))
 
     def write_row(self, row: Metrics) -> None:
         keys = list(row)

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from espo_ros.algo.checkpoint import load_checkpoint
+from espo_ros.algo.checkpoint import CheckpointError, load_checkpoint
 from espo_ros.algo.state import (
     PREDATED,
     changed_settings,
@@ -45,6 +45,10 @@ def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> T
     checkpoint's updates done. Other changes are printed.
     """
     _, meta = load_checkpoint(path)
+    if (not isinstance(meta.get("config"), dict) or "epoch" not in meta
+            or not isinstance(meta["config"].get("task"), str)):
+        raise CheckpointError(f"{path}: its metadata holds no run config with a task and "
+                              "no epoch; expected the checkpoint of `espo train`")
     stored = {**PREDATED, **meta["config"]}
     stored.pop("preset", None)
     if "sample_decay" in stored:  # runs before Algorithm 1's four separate switches
@@ -110,6 +114,7 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
               + (f"; dropped {cut} later progress rows" if cut else "")
               + ("" if exact else "; the envs restart from a seeded reset (their state is "
                  "not in this process)"), flush=True)
+    folder.write_config()
     last: dict[str, Any] = {"state": None, "epoch": trainer.epoch, "saved": trainer.epoch}
 
     def keep(_: object) -> None:
