@@ -90,12 +90,20 @@ class ModelSpec:
 
 def _number(where: str, value: Any, integer: bool = False) -> float:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if ok and integer and not float(value).is_integer():
+    if ok and isinstance(value, float):
+        ok = math.isfinite(value) and (value.is_integer() or not integer)
+    elif ok and abs(value) > 2**53 and not integer:  # float() of a 400-digit int overflows
         ok = False
-    if not ok or not math.isfinite(value):
+    if not ok:
         kind = "an integer" if integer else "a finite number"
-        raise ModelSpecError(f"{where} is {value!r}; expected {kind}")
+        raise ModelSpecError(f"{where} is {_shown(value)}; expected {kind}")
     return value
+
+
+def _shown(value: Any) -> str:
+    """A value as an error names it: a 400-digit number by its first digits and length."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
 
 
 def _unknown(where: str, data: dict, known: tuple[str, ...]) -> None:
@@ -199,7 +207,8 @@ def load_model_spec(path: str | Path) -> ModelSpec:
     for key in ("episode_steps", "frame_skip"):
         n = _number(f"{path}: {key}", values[key], integer=True)
         if not 1 <= n <= 1_000_000:
-            raise ModelSpecError(f"{path}: {key} is {n}; expected 1 <= {key} <= 1000000")
+            raise ModelSpecError(f"{path}: {key} is {_shown(n)}; expected 1 <= {key} <= "
+                                 "1000000")
         values[key] = int(n)
     for key in ("cost_limit", "reset_noise"):
         values[key] = float(_number(f"{path}: {key}", values[key]))
