@@ -20,8 +20,11 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -46,6 +49,7 @@ from policy_node.params import (
 class PolicyNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("policy_node")
+        self.finished = Future()  # done a moment after shutdown: the process ends, exit 0
         declare_parameters(self)
         self.settings: NodeSettings | None = None
         self.runtime: PolicyRuntime | None = None
@@ -140,6 +144,11 @@ class PolicyNode(LifecycleNode):
         if self.active:
             self.on_deactivate(state)
         self._free()
+        # Finalized is the end of a lifecycle node's life: the process exits, as the sim
+        # node's does. A moment later, so that the ChangeState answer goes out first; on
+        # the steady clock (with use_sim_time the ROS clock may stand still).
+        self.create_timer(0.2, lambda: self.finished.done() or self.finished.set_result(True),
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
         return super().on_shutdown(state)
 
     def _free(self) -> None:
@@ -248,7 +257,7 @@ class PolicyNode(LifecycleNode):
 
 def serve(run: NodeRun) -> None:
     run.node = PolicyNode()  # a bad parameter, or autostart's configure failed: ValueError
-    rclpy.spin(run.node)
+    rclpy.spin_until_future_complete(run.node, run.node.finished)  # or a stop signal
 
 
 # An RCLError is the stop once a stop signal shut the context down; before the node exists

@@ -228,11 +228,11 @@ def test_lifecycle_watchdog_and_safety_monitor(procs, ros_node, record) -> None:
     while ros_node.count_subscribers("/t_pol/observation"):  # freed by cleanup
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    # configure again after cleanup works; shutdown finalizes.
+    # configure again after cleanup works; shutdown finalizes, and the process ends by
+    # itself with 0 (it stayed alive, finalized, until Ctrl-C).
     assert c.transition(Transition.TRANSITION_CONFIGURE) and c.state() == INACTIVE
-    assert c.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN) and c.state() == FINALIZED
-    node.stop()
-    assert node.popen.returncode == 0, node.output
+    assert c.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+    assert node.wait(timeout=30) == 0, node.output
     assert "Traceback" not in node.output
 
 
