@@ -88,6 +88,11 @@ class LearnerNode(Node):
             **fixed))
         self.given, self.file_task = self._read_given_settings()
         self.cfg: TrainConfig | None = None  # set by configure(), once the sims are known
+        # A setting is read once, at start: a later `ros2 param set` could only be ignored
+        # (before the sims answer) or come too late (after), so it is refused, not
+        # answered "successful" and then replaced by the preset.
+        self._showing_settings = False
+        self.add_on_set_parameters_callback(self._refuse_setting_changes)
         self.stats_pub = self.create_publisher(UpdateStats, LEARNER_STATS, STATS_QOS)
         self.policy_pub = self.create_publisher(PolicyCheckpoint, LEARNER_POLICY,
                                                 LATCHED_QOS)
@@ -147,13 +152,25 @@ class LearnerNode(Node):
                     f"the sims run {name}={have!r} but the learner's {source} sets "
                     f"{name}={getattr(cfg, name)!r}: give the learner the sims' {name}, or "
                     "leave it out so the learner takes it from the sims")
-        self.set_parameters([Parameter(name, value=list(v) if isinstance(v, tuple) else v)
-                             for name, v in cfg.to_dict().items()
-                             if name != "preset" and name in CONFIG_FIELDS])
-        self.add_on_set_parameters_callback(lambda _params: SetParametersResult(
-            successful=False, reason="training settings are fixed once the run starts"))
+        self._showing_settings = True  # the values in use, for `ros2 param get`
+        try:
+            self.set_parameters([Parameter(name, value=list(v) if isinstance(v, tuple) else v)
+                                 for name, v in cfg.to_dict().items()
+                                 if name != "preset" and name in CONFIG_FIELDS])
+        finally:
+            self._showing_settings = False
         self.cfg = cfg
         return cfg
+
+    def _refuse_setting_changes(self, params: list[Parameter]) -> SetParametersResult:
+        names = [p.name for p in params if p.name in CONFIG_FIELDS]
+        if self._showing_settings or not names:
+            return SetParametersResult(successful=True)
+        when = ("they are fixed once the run starts" if self.cfg is not None else
+                "they are read once, at start, and this run is waiting for its sims")
+        return SetParametersResult(successful=False, reason=(
+            f"training setting {', '.join(names)} cannot be changed: {when}; give it at start "
+            f"(-p {names[0]}:=VALUE, or in config_file)"))
 
     def publish_run_info(self, cfg: TrainConfig, session_id: int, signer: Signer) -> None:
         """What this run is, latched (a late recorder gets it): once the settings are
