@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 
 from espo_ros.config import (
     CONFIG_FIELDS,
+    ConfigError,
     TrainConfig,
     build_config,
     field_docs,
@@ -50,7 +51,7 @@ from espo_ros.ros.node_main import NodeEntry, NodeRun, node_main
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.ros.spinning import BackgroundSpinner, tear_down
-from espo_ros.run.folder import RunFolder, default_run_name
+from espo_ros.run.folder import RunFolder, default_run_name, resolve_checkpoint
 from espo_ros.run.run_lock import hold_run_folder
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
@@ -87,6 +88,10 @@ class LearnerNode(Node):
                         "topic before the first step, so the record starts at step 0",
             **fixed))
         self.given, self.file_task = self._read_given_settings()
+        if self.param("resume") and not resolve_checkpoint(self.param("resume")).is_file():
+            raise ConfigError(f"parameter resume:={self.param('resume')}: no such checkpoint "
+                              "or run folder; expected a run folder with "
+                              "checkpoint.safetensors, or the checkpoint file")
         self.cfg: TrainConfig | None = None  # set by configure(), once the sims are known
         # A setting is read once, at start: a later `ros2 param set` could only be ignored
         # (before the sims answer) or come too late (after), so it is refused, not
@@ -144,7 +149,14 @@ class LearnerNode(Node):
         overrides = dict(self.given)
         if "num_envs" not in overrides and "num_envs" not in file_layer:
             overrides["num_envs"] = sim_num_envs
-        cfg = build_config(task, config_file, overrides)
+        resume = self.param("resume") or None
+        if resume:  # the run's stored settings, changed only where given, as espo train does
+            from espo_ros.run.session import config_from_checkpoint  # torch: resume only
+
+            cfg = config_from_checkpoint(resolve_checkpoint(resume),
+                                         {**file_layer, **self.given})
+        else:
+            cfg = build_config(task, config_file, overrides)
         for name, have in (("task", sim_task), ("num_envs", sim_num_envs)):
             if getattr(cfg, name) != have:
                 source = "parameter" if name in self.given else f"config_file {config_file}"

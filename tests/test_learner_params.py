@@ -38,3 +38,47 @@ def test_a_setting_set_while_waiting_for_the_sims_is_refused_saying_why(
     learner.stop()
     assert "Traceback" not in learner.output, learner.output
     assert not (tmp_path / "run").exists()  # it never found a sim: no run folder
+
+
+def test_a_resume_by_hand_trains_on_with_the_runs_stored_settings(procs, tmp_path) -> None:
+    """`ros2 run espo_ros learner_node --ros-args -p resume:=RUN -p run_dir:=RUN -p epochs:=2`
+    of a run trained with steps_per_epoch 800 went on with the preset's 16000."""
+    import csv
+    import json
+
+    ns, run = "/t_resume_hand", tmp_path / "run"
+
+    def learner(*params: str) -> int:
+        sim = procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
+                     "-p", "num_envs:=2"])
+        node = procs([node_executable("learner_node"), "--ros-args", "-r", f"__ns:={ns}",
+                      "-p", f"run_dir:={run}", *params])
+        code = node.wait(timeout=300)
+        sim.stop()
+        assert "Traceback" not in node.output, node.output
+        return code, node.output
+
+    code, output = learner("-p", "steps_per_epoch:=800", "-p", "critic_iters:=1",
+                           "-p", "epochs:=1", "-p", "checkpoint_every:=1")
+    assert code == 0, output
+    code, output = learner("-p", f"resume:={run}", "-p", "epochs:=2")
+    assert code == 0, output
+    assert "resuming with changed settings: epochs 1 -> 2" in output, output
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2
+    assert all(int(r["ESPO/SamplesUsed"]) <= 800 * 1.1 for r in rows), rows  # not 16000
+    assert json.loads((run / "config.json").read_text())["steps_per_epoch"] == 800
+
+
+def test_a_resume_of_no_checkpoint_is_one_line_and_leaves_no_folder(tmp_path) -> None:
+    import subprocess
+
+    done = subprocess.run([node_executable("learner_node"), "--ros-args", "-r",
+                           "__ns:=/t_resume_none", "-p", f"resume:={tmp_path / 'none'}",
+                           "-p", f"run_dir:={tmp_path / 'none'}"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stdout + done.stderr
+    errors = [ln for ln in done.stderr.splitlines() if "error" in ln]
+    assert len(errors) == 1 and "resume:=" in errors[0] and "no such checkpoint" in errors[0]
+    assert not (tmp_path / "none").exists()
