@@ -121,58 +121,6 @@ def test_single_env_passes_the_env_checkers(sims) -> None:
     env.close()  # twice is fine
 
 
-class GymToSb3:
-    """SB3 takes its own VecEnv, not a gymnasium VectorEnv: this maps SAME_STEP autoreset to
-    SB3's convention (terminal_observation, TimeLimit.truncated), the cost kept in infos."""
-
-    @staticmethod
-    def make(envs):
-        from stable_baselines3.common.vec_env import VecEnv
-
-        class Adapter(VecEnv):
-            def __init__(self):
-                super().__init__(envs.num_envs, envs.single_observation_space,
-                                 envs.single_action_space)
-
-            def reset(self):
-                seed = None if self._seeds[0] is None else list(self._seeds)
-                obs, _ = envs.reset(seed=seed)
-                self._reset_seeds()
-                self._reset_options()
-                return obs
-
-            def step_async(self, actions):
-                self.actions = actions
-
-            def step_wait(self):
-                obs, rew, term, trunc, info = envs.step(self.actions)
-                finals = info.get("final_obs", [None] * self.num_envs)
-                infos = [{"cost": float(info["cost"][i]),
-                          "TimeLimit.truncated": bool(trunc[i] and not term[i])}
-                         for i in range(self.num_envs)]
-                for i, final in enumerate(finals):
-                    if final is not None:
-                        infos[i]["terminal_observation"] = final
-                return obs, rew.astype(np.float32), term | trunc, infos
-
-            def close(self):
-                envs.close()
-
-            def get_attr(self, attr_name, indices=None):
-                return [getattr(envs, attr_name)] * len(list(self._get_indices(indices)))
-
-            def set_attr(self, attr_name, value, indices=None):
-                raise AttributeError(f"{attr_name}: the sims' envs have no settable attributes")
-
-            def env_method(self, method_name, *args, indices=None, **kwargs):
-                raise AttributeError(f"{method_name}: the sims' envs have no methods to call")
-
-            def env_is_wrapped(self, wrapper_class, indices=None):
-                return [False] * len(list(self._get_indices(indices)))
-
-        return Adapter()
-
-
 def test_sb3_ppo_trains_on_a_sim_node(sims) -> None:
     import torch
     from stable_baselines3 import PPO
@@ -191,8 +139,9 @@ def test_sb3_ppo_trains_on_a_sim_node(sims) -> None:
             self.costs += sum(i["cost"] for i in self.locals["infos"])
             return True
 
-    envs = gymnasium.make_vec("espo_ros/RosSim-v0", num_envs=4, sim=VEC)
-    vec = VecMonitor(GymToSb3.make(envs))
+    from espo_ros.ros.sb3 import ros_sim_vec_env
+
+    vec = VecMonitor(ros_sim_vec_env(sim=VEC, num_envs=4))
     try:
         model = PPO("MlpPolicy", vec, n_steps=256, batch_size=256, n_epochs=1, seed=3,
                     policy_kwargs={"net_arch": [32, 32]}, device="cpu", verbose=0)
