@@ -62,6 +62,9 @@ PARAMETERS: dict[str, tuple] = {
     "seed": (0, "seed of the sampling generator", (0, SEED_LIMIT - 1)),
     "observation_timeout": (0.5, "seconds without an observation before the watchdog "
                             "commands hold_mode (0: never)", (0.0, 3600.0)),
+    "stamp_timeout": (1.0, "joint_state input: the oldest header stamp (seconds behind the "
+                      "node's clock, or ahead of it) the watchdog lets reach the policy; a "
+                      "zero stamp is taken as no stamp (0: never judged)", (0.0, 3600.0)),
     "hold_mode": ("hold", f"the watchdog's and deactivate's command: "
                   f"{' or '.join(WATCHDOG_FALLBACKS)} (the last command, or zero)", None),
     "cost_source": ("none", f"the safety monitor's cost: {', '.join(COST_SOURCES)} (topic: "
@@ -97,6 +100,7 @@ class NodeSettings:
     action_joint_names: list[str]
     cost_topic: str
     episode_cost_topic: str
+    stamp_timeout: float = 1.0
 
 
 def declare_parameters(node) -> None:
@@ -153,7 +157,7 @@ def read_settings(node) -> NodeSettings:
                         v["observation_reliability"], v["action_topic"], v["trajectory_topic"],
                         v["trajectory_field"],
                         float(v["trajectory_time_from_start"]), list(v["action_joint_names"]),
-                        v["cost_topic"], v["episode_cost_topic"])
+                        v["cost_topic"], v["episode_cost_topic"], float(v["stamp_timeout"]))
 
 
 def observation_qos(reliability: str, depth: int = 1) -> QoSProfile:

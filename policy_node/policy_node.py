@@ -32,7 +32,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from espo_ros.contract import DIAGNOSTICS, EXIT_USAGE
 from espo_ros.deploy.joints import JointLayout
 from espo_ros.deploy.runtime import Decision, PolicyRuntime
-from espo_ros.deploy.safety import ERROR, OK, WARN, CostStatus
+from espo_ros.deploy.safety import ERROR, OK, WARN, CostStatus, stamp_problem
 from espo_ros.protocol import RateLimit
 from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.node_main import NodeEntry, NodeRun, destroy_and_shut_down, node_main
@@ -170,6 +170,8 @@ class PolicyNode(LifecycleNode):
         if self.layout is not None:
             obs, problem = self.layout.extract(msg.name, (msg.position, msg.velocity,
                                                           msg.effort))
+            problem = problem or stamp_problem(self.stamp_age(msg.header.stamp),
+                                               self.settings.stamp_timeout)
             if problem is not None:
                 hold = self.runtime.hold_command()
                 decision = Decision(hold.action, hold.by, problem)
@@ -180,6 +182,13 @@ class PolicyNode(LifecycleNode):
             decision = self.runtime.act(np.asarray(msg.data, dtype=np.float64), now)
         self.publish_action(decision)
         self.report(decision)
+
+    def stamp_age(self, stamp) -> float | None:
+        """Seconds from a header stamp to this node's clock (sim time with use_sim_time);
+        None for a zero stamp, which drivers leave when they stamp nothing."""
+        if stamp.sec == 0 and stamp.nanosec == 0:
+            return None
+        return (self.get_clock().now().nanoseconds - (stamp.sec * 10**9 + stamp.nanosec)) / 1e9
 
     def on_cost(self, msg: Float64) -> None:
         if self.active:

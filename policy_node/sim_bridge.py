@@ -52,13 +52,15 @@ class Bridge:
         print("sim_bridge: policy node joint_layout: "
               f"[{', '.join(sim_layout(self.names, self.hidden))}]", flush=True)
 
-    def publish(self, obs: np.ndarray, stamp_ns: int) -> None:
+    def publish(self, obs: np.ndarray) -> None:
+        """One joint state, stamped as a robot driver stamps: with this node's clock now
+        (sim time with use_sim_time), which the policy node's stamp watchdog judges."""
         nq = len(self.names)
         shown = nq - self.hidden
         msg = JointState(name=self.names,
                          position=[float("nan")] * self.hidden + obs[:shown].tolist(),
                          velocity=obs[shown:shown + nq].tolist())
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        msg.header.stamp = self.node.get_clock().now().to_msg()
         self.state_pub.publish(msg)
 
     def wait_for_policy(self) -> None:
@@ -96,16 +98,14 @@ class Bridge:
         episodes: list[tuple[float, float, int]] = []
         ret = cost = 0.0
         length = 0
-        sim_ns = 0
         while len(episodes) < self.args.episodes:
             SubscriptionTaker.take_all(self.action_sub)  # nothing stale answers this one
-            self.publish(obs, sim_ns)
+            self.publish(obs)
             act = self.action()
             if act.shape != (self.env.act_dim,):
                 raise ValueError(f"action of {act.size} values from {self.args.action}, "
                                  f"the sim takes {self.env.act_dim}")
             step = self.env.step(act.reshape(1, -1))
-            sim_ns += round(self.env.dt * 1e9)
             ret += float(step.rewards[0])
             cost += float(step.costs[0])
             length += 1

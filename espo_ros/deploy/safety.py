@@ -156,6 +156,20 @@ class Watchdog:
         return None
 
 
+def stamp_problem(age_s: float | None, timeout_s: float) -> str | None:
+    """Why an observation whose header stamp is ``age_s`` behind the receiver's clock must
+    not reach the policy (None: no stamp, or fresh enough). A message can arrive at once and
+    still be old: a driver's stale buffer, a replayed bag, a clock that jumped. A stamp ahead
+    of the clock by more than the timeout is refused too (clocks that disagree)."""
+    if age_s is None or timeout_s <= 0 or abs(age_s) <= timeout_s:
+        return None
+    if age_s < 0:
+        return (f"observation stamped {-age_s:.3f} s ahead of this node's clock (stamp_timeout "
+                f"{timeout_s:g} s): are the clocks synchronised?")
+    return (f"stale stamp: the observation was stamped {age_s:.3f} s ago (stamp_timeout "
+            f"{timeout_s:g} s)")
+
+
 def fallback_action(mode: str, last: np.ndarray | None, low: np.ndarray,
                     high: np.ndarray) -> np.ndarray:
     """``hold``: the last command (zero before any); ``zero``: zero, both within bounds."""
