@@ -31,10 +31,10 @@ setup(
     entry_points={
         'console_scripts': [
             'espo = espo_ros.cli:main',
-            'sim_node = sim_node.sim_node:main',
-            'learner_node = learner_node.learner_node:main',
-            'recorder_node = recorder_node.recorder_node:main',
-            'policy_node = policy_node.policy_node:main',
+            'sim_node = sim_node.executable:main',
+            'learner_node = learner_node.executable:main',
+            'recorder_node = recorder_node.executable:main',
+            'policy_node = policy_node.executable:main',
         ],
     },
 )

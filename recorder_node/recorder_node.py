@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 from pathlib import Path
 
@@ -113,10 +112,6 @@ class RecorderNode(Node):
         if meta_file:
             self.file_metadata = read_metadata_file(meta_file)
         self.signer = Signer.from_key_file(self.get_parameter("key_file").value or None)
-        output.parent.mkdir(parents=True, exist_ok=True)  # only once the parameters are good
-        self.writer = RunRecorder(output, compression=self.get_parameter("compression").value,
-                                  metadata={RUN_METADATA: self.file_metadata}
-                                  if self.file_metadata is not None else {})
         self.gaps = GapTracker()
         self.run_session: int | None = None  # from the first accepted run info
         self.warned_unsigned = False
@@ -145,6 +140,12 @@ class RecorderNode(Node):
         if self.heartbeat:
             Path(self.heartbeat).touch()
         self.create_timer(flush_period, self._on_timer)
+        # Opened last: once it exists, serve holds the node and its teardown finishes the
+        # file; a stop or a bad parameter before this leaves no file behind.
+        output.parent.mkdir(parents=True, exist_ok=True)
+        self.writer = RunRecorder(output, compression=self.get_parameter("compression").value,
+                                  metadata={RUN_METADATA: self.file_metadata}
+                                  if self.file_metadata is not None else {})
         self.get_logger().info(f"recording {len(self.topics)} topics to {output}")
 
     def _channel(self, topic: Topic, foreign: bool = False) -> int:
@@ -301,12 +302,6 @@ LEARNER_OUTPUTS = frozenset({UPDATE_STATS_TYPE, POLICY_CHECKPOINT_TYPE, RUN_INFO
 written on its foreign topic (:func:`espo_ros.contract.foreign_topic`)."""
 
 
-def hold_stop_signals() -> None:
-    """A second Ctrl-C, or launch's SIGTERM after SIGINT, must not cut the footer off."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
-
-
 class Recording:
     """The recorder's serve and teardown: the file is finished on every path, a write
     failure (disk full, ENOSPC; file size limit, EFBIG; an I/O error) reported as such."""
@@ -328,7 +323,6 @@ class Recording:
 
     def tear_down(self, run: NodeRun, code: int) -> int:
         join_signal_handling()  # and a second Ctrl-C, or launch's SIGTERM, is ignored
-        hold_stop_signals()
         if run.executor is not None:
             run.executor.shutdown(timeout_sec=0)
         if run.node is not None:

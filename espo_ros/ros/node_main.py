@@ -27,7 +27,7 @@ from espo_ros.contract import EXIT_OK, EXIT_USAGE
 from espo_ros.float_kernels import pin_float_kernels
 from espo_ros.ros.node_help import parameter_error, print_help_if_asked
 from espo_ros.ros.spinning import BackgroundSpinner, join_signal_handling
-from espo_ros.run.signals import take_sigint
+from espo_ros.run.signals import ignore_stop_signals, stop_noted, take_sigint
 
 ErrorTypes = type[Exception] | tuple[type[Exception], ...]
 
@@ -101,7 +101,8 @@ def serve_node(entry: NodeEntry, serve: Callable[[NodeRun], int | None],
     code = EXIT_OK
     try:
         start_rclpy(argv, entry.own_signals)
-        code = serve(run) or EXIT_OK
+        if stop_noted() is None:  # else a stop came during start-up: stop, do not serve
+            code = serve(run) or EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     except SystemExit as exc:  # the node's own stop (the sim's idle_timeout)
@@ -111,7 +112,10 @@ def serve_node(entry: NodeEntry, serve: Callable[[NodeRun], int | None],
     except Exception as err:
         code = error_code(entry, run, err)
     finally:
+        if entry.own_signals:  # a second Ctrl-C must not cut the teardown short
+            ignore_stop_signals()
         code = entry.tear_down(run, code)
+        ignore_stop_signals()  # also where rclpy's teardown put this node's first handler back
     return code
 
 

@@ -27,3 +27,41 @@ def take_sigint() -> None:
     """
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_stops_noted: list[int] = []
+
+
+def _note_stop(signum: int, frame: object) -> None:
+    _stops_noted.append(signum)
+
+
+def hold_stop_signals() -> None:
+    """SIGINT and SIGTERM only noted (:func:`stop_noted`) from here on, never acted on.
+
+    A node executable calls this on its first line, before its imports: until then a stop
+    signal would kill it by default (SIGTERM) or raise KeyboardInterrupt wherever it lands
+    (SIGINT). rclpy's handlers, installed later, chain to this one, and restore it when they
+    are uninstalled, so a signal in between neither kills the process nor raises. A handler
+    that only notes, rather than SIG_IGN, keeps a stop sent during start-up: the node sees it
+    (:func:`stop_noted`) and stops instead of serving.
+    """
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, _note_stop)
+
+
+def stop_noted() -> int | None:
+    """The first stop signal that arrived while held, or None."""
+    return _stops_noted[0] if _stops_noted else None
+
+
+def ignore_stop_signals() -> None:
+    """SIGINT and SIGTERM ignored for the rest of the process: for an executable on its way
+    out. Python's finalisation puts SIG_DFL back where a Python handler was set (even
+    :func:`hold_stop_signals`'), so a storm that outlasts ``main`` would kill the process
+    between its last line and its exit; it leaves SIG_IGN as it is."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)

@@ -1,0 +1,11 @@
+"""The learner_node executable: stop signals held before the node's imports (torch, rclpy)
+take their seconds, so a stop sent during start-up neither kills it nor raises."""
+
+from espo_ros.run.signals import hold_stop_signals
+
+
+def main() -> int:
+    hold_stop_signals()
+    from learner_node.learner_node import main as node_main
+
+    return node_main()
