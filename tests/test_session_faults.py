@@ -270,7 +270,9 @@ def test_second_run_in_the_same_namespace_never_disturbs_the_first(
     ns = "/t_samens"
     sim(procs, ns, None, "-p", "lease_timeout:=300.0")  # not lapsed while stopped below
     first = learner(procs, ns, tmp_path / "first")
-    first.wait_for("training espo", timeout=120)
+    # After its first update, not at "training": only its first reset leases the sim, and
+    # a newcomer that came before it could lease that sim (both share its reset service).
+    first.wait_for("epoch    1/", timeout=120)
     first.popen.send_signal(signal.SIGSTOP)  # mid-run, however fast this machine is
     try:
         second_sim = sim(procs, ns, None, "-p", "seed:=1")
