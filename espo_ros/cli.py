@@ -13,6 +13,7 @@ from mcap.exceptions import McapError
 
 from espo_ros.config import ConfigError
 from espo_ros.contract import (
+    EXIT_CHECKPOINT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_RECORD_INCOMPLETE,
     EXIT_SIGNAL_BASE,
@@ -28,6 +29,7 @@ from espo_ros.record.bag import bag_files, resolve_record
 from espo_ros.record.reader import check_input_file, inspect
 from espo_ros.record.recover import recover
 from espo_ros.record.report_data import load_run, summary
+from espo_ros.run.folder import CheckpointWriteError
 from espo_ros.run.signals import Terminated, take_sigint
 from espo_ros.run.train_options import (
     add_train_options,
@@ -298,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
         # Python would report the pipe again when it flushes stdout at exit.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_SIGNAL_BASE + signal.SIGPIPE
+    except CheckpointWriteError as err:  # not bad input: the disk or a limit
+        print(f"espo: error: {err}", file=sys.stderr)
+        return EXIT_CHECKPOINT_FAILED
     except (ValueError, LookupError, OSError, McapError) as err:  # task, checkpoint, file, domain
         print(f"espo: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE

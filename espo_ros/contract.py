@@ -178,6 +178,9 @@ EXIT_RECORD_FAILED = 5
 """The record is broken or lost messages: the recorder died, hung or could not write."""
 EXIT_NO_RECORDER = 6
 """learner_node (wait_for_recorder): no recorder subscribed within connect_timeout."""
+EXIT_CHECKPOINT_FAILED = 7
+"""A checkpoint could not be written (disk full, a file size limit, an I/O error); the last
+whole checkpoint, if any, stays."""
 EXIT_SIGNAL_BASE = 128
 """A process ended by signal N is reported as 128 + N (137 for SIGKILL), as shells do."""
 EXIT_INTERRUPTED = 130

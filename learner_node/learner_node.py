@@ -32,6 +32,7 @@ from espo_ros.config import (
     load_overrides,
 )
 from espo_ros.contract import (
+    EXIT_CHECKPOINT_FAILED,
     EXIT_NO_RECORDER,
     EXIT_SIM_TIMEOUT,
     EXIT_USAGE,
@@ -51,7 +52,12 @@ from espo_ros.ros.node_main import NodeEntry, NodeRun, node_main
 from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 from espo_ros.ros.remote_env import RemoteVectorEnv, SimMismatchError, SimTimeoutError
 from espo_ros.ros.spinning import BackgroundSpinner, tear_down
-from espo_ros.run.folder import RunFolder, default_run_name, resolve_checkpoint
+from espo_ros.run.folder import (
+    CheckpointWriteError,
+    RunFolder,
+    default_run_name,
+    resolve_checkpoint,
+)
 from espo_ros.run.run_lock import hold_run_folder
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
@@ -337,7 +343,8 @@ ENTRY = NodeEntry(
         "connect_timeout", "key_file", "resend_after", "wait_for_recorder",
         *(k for k in CONFIG_FIELDS if k != "preset")],
     errors=[(SimTimeoutError, EXIT_SIM_TIMEOUT), (RecorderTimeoutError, EXIT_NO_RECORDER),
-            (SimMismatchError, EXIT_USAGE)],  # ConfigError is a ValueError: EXIT_USAGE too
+            (SimMismatchError, EXIT_USAGE),  # ConfigError is a ValueError: EXIT_USAGE too
+            (CheckpointWriteError, EXIT_CHECKPOINT_FAILED)],
     own_signals=True, tear_down=flush_then_tear_down)
 
 

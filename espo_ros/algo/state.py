@@ -248,11 +248,15 @@ def save_state(path: str | Path, state: tuple[dict[str, torch.Tensor], dict[str,
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(encode_checkpoint(*state))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(encode_checkpoint(*state))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:  # a full disk, a file size limit: no half-written temp file stays
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -137,6 +137,22 @@ def _epoch_of(value: str) -> float:
         return math.inf  # a torn row: dropped
 
 
+class CheckpointWriteError(OSError):
+    """The checkpoint could not be written (disk full, a file size limit, an I/O error).
+
+    One line naming the file, the reason and what stays: the checkpoint of an earlier
+    update (written atomically, so whole) or none; progress.csv and the record go on to the
+    update that could not be kept."""
+
+    def __init__(self, folder: RunFolder, epoch: int, saved: int, err: OSError):
+        reason = err.strerror or str(err)
+        kept = (f"the checkpoint of update {saved} stays: continue with --resume {folder.path}"
+                if saved > 0 and folder.checkpoint_path().exists()
+                else "no checkpoint of this run was written")
+        super().__init__(f"cannot write the checkpoint of update {epoch} to "
+                         f"{folder.checkpoint_path()}: {reason}; {kept}")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """A temp file in the same folder, fsync'd, renamed over ``path``: old or new, never
     half of one."""

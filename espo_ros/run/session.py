@@ -23,6 +23,7 @@ from espo_ros.algo.state import (
 from espo_ros.algo.trainer import Callback, Trainer
 from espo_ros.config import DECAYING, ConfigError, TrainConfig, build_config
 from espo_ros.run.folder import (
+    CheckpointWriteError,
     RunFolder,
     format_progress,
     progress_printer,
@@ -122,7 +123,10 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
 
     def save() -> None:
         if last["state"] is not None and last["saved"] != last["epoch"]:
-            save_state(folder.checkpoint_path(), last["state"])
+            try:
+                save_state(folder.checkpoint_path(), last["state"])
+            except OSError as err:
+                raise CheckpointWriteError(folder, last["epoch"], last["saved"], err) from None
             last["saved"] = last["epoch"]
 
     # The progress line comes last: once it shows, the update is in progress.csv, published
@@ -139,6 +143,8 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
                 save()
             if trainer.stop_requested:
                 break
+    except CheckpointWriteError:
+        raise  # its message says which checkpoint stays; writing again would fail again
     except BaseException as err:
         reason = "interrupted" if isinstance(err, KeyboardInterrupt) else type(err).__name__
         if last["state"] is None:
