@@ -307,3 +307,17 @@ def offered_qos(history="keep_last", depth=10, reliability="reliable", durabilit
         "liveliness_lease_duration": {"sec": lease[0], "nsec": lease[1]},
         "avoid_ros_namespace_conventions": avoid,
     }
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory) -> Path:
+    """A record of a 2-update in-process Hopper run (its last PolicyCheckpoint is the
+    policy): the policy that the policy_node tests deploy."""
+    from espo_ros.cli import main as espo  # `espo train --inprocess`, minus a process start
+
+    out = tmp_path_factory.mktemp("policy") / "run"
+    assert espo(["train", "--inprocess", "--task", "SafetyHopperVelocity-v1", "--epochs", "2",
+                 "--steps-per-epoch", "800", "--num-envs", "4", "--out", str(out)]) == 0
+    found = sorted(out.glob("*.mcap"))  # inside the run folder (a rosbag2 bag)
+    assert found, list(out.iterdir())
+    return found[0]
