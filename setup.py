@@ -30,7 +30,7 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'espo = espo_ros.cli:main',
+            'espo = espo_ros.executable:main',
             'sim_node = sim_node.executable:main',
             'learner_node = learner_node.executable:main',
             'recorder_node = recorder_node.executable:main',

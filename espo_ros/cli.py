@@ -30,7 +30,7 @@ from espo_ros.record.reader import check_input_file, inspect
 from espo_ros.record.recover import recover
 from espo_ros.record.report_data import load_run, summary
 from espo_ros.run.folder import CheckpointWriteError
-from espo_ros.run.signals import Terminated, take_sigint
+from espo_ros.run.signals import Terminated, release_stop_signals
 from espo_ros.run.train_options import (
     add_train_options,
     check_ros_options,
@@ -287,7 +287,11 @@ def one_line(err: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     pin_float_kernels()  # before torch runs its first operation
-    take_sigint()  # Ctrl-C stops a run even when started in a script's background
+    # Ctrl-C stops a run even when started in a script's background; a stop that came
+    # while the executable imported (espo_ros/executable.py) ends it now.
+    noted = release_stop_signals()
+    if noted is not None:
+        return EXIT_TERMINATED if noted == signal.SIGTERM else EXIT_INTERRUPTED
     parser = build_parser()
     args = parser.parse_args(argv)
     register_tasks()  # gymnasium.make("SafetyHopperVelocity-v1") works in what this runs

@@ -178,10 +178,11 @@ def first_of_each_step(messages: list) -> list:
 class Proc:
     """A child process whose output is collected on a thread (never blocks the test)."""
 
-    def __init__(self, cmd: list[str], cwd: Path | None = None):
+    def __init__(self, cmd: list[str], cwd: Path | None = None, preexec_fn=None):
         self.cmd = cmd
         self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True, cwd=cwd, env=dict(os.environ))
+                                      text=True, cwd=cwd, env=dict(os.environ),
+                                      preexec_fn=preexec_fn)
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -246,8 +247,8 @@ def procs():
     """Start processes with procs(cmd); all are stopped at the end of the test."""
     started: list[Proc] = []
 
-    def start(cmd: list[str], cwd: Path | None = None) -> Proc:
-        proc = Proc(cmd, cwd)
+    def start(cmd: list[str], cwd: Path | None = None, preexec_fn=None) -> Proc:
+        proc = Proc(cmd, cwd, preexec_fn)
         started.append(proc)
         return proc
 

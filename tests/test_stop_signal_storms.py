@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from conftest import Proc, node_executable
 
-from espo_ros.contract import EXIT_OK
+from espo_ros.contract import EXIT_INTERRUPTED, EXIT_OK
 from espo_ros.record.reader import require_complete
 
 pytestmark = pytest.mark.ros
@@ -83,3 +83,42 @@ def test_a_node_stormed_from_its_first_line_exits_0(procs, executable: str,
                  [node_executable(executable), "--ros-args", "-r", "__ns:=/t_storm"])
     assert storm(node, delay) == EXIT_OK, node.output
     assert "Traceback" not in node.output
+
+
+
+def espo_train(procs, out: Path, ignore_sigint: bool = False) -> Proc:
+    """`espo train` over ROS 2 from its installed executable (it holds stops from its first
+    line); with SIGINT inherited as ignored, as under `cmd &` in a script."""
+    def inherit_ignored() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    return procs([node_executable("espo"), "train", "--epochs", "2", "--steps-per-epoch",
+                  "400", "--num-envs", "2", "--out", str(out)],
+                 preexec_fn=inherit_ignored if ignore_sigint else None)
+
+
+def test_a_ctrl_c_while_espo_imports_stops_it_before_it_writes_anything(
+        procs, launcher_picks_the_domain, tmp_path: Path) -> None:
+    # Inherited as ignored, Python would have left SIGINT ignored until espo's main set its
+    # handler: a Ctrl-C (or launch's SIGINT) in those seconds was lost and the run trained.
+    out = tmp_path / "run"
+    run = espo_train(procs, out, ignore_sigint=True)
+    deadline = time.monotonic() + 60
+    while not catches(run.popen.pid, signal.SIGTERM):  # its first line: the hold
+        assert run.popen.poll() is None and time.monotonic() < deadline, run.output
+        time.sleep(0.001)
+    run.popen.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == EXIT_INTERRUPTED, run.output
+    assert "Traceback" not in run.output
+    assert not out.exists(), sorted(p.name for p in out.iterdir())
+
+
+def test_a_stop_before_the_first_step_is_not_called_a_damaged_record(
+        procs, launcher_picks_the_domain, tmp_path: Path) -> None:
+    run = espo_train(procs, tmp_path / "run")
+    run.wait_for("espo: recording to", timeout=120)  # the recorder is starting
+    run.popen.send_signal(signal.SIGINT)
+    assert run.wait(timeout=120) == EXIT_INTERRUPTED, run.output
+    assert "Traceback" not in run.output
+    assert "espo recover" not in run.output and "damaged" not in run.output, run.output
+    assert "espo: stopped before the run's first step; " in run.output, run.output

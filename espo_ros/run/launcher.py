@@ -25,10 +25,12 @@ import yaml
 
 from espo_ros.config import TrainConfig
 from espo_ros.contract import (
+    EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_RECORD_FAILED,
     EXIT_SIGNAL_BASE,
     EXIT_SIM_TIMEOUT,
+    EXIT_TERMINATED,
 )
 from espo_ros.envs.groups import describe_groups
 from espo_ros.protocol import write_key_file
@@ -291,6 +293,13 @@ def report(outcome: Outcome, learner: Child | None, recorder: Child | None,
                         f"espo: {learner.name} {learner.ended()}; logs in {run_dir}")
     if failed and not trained and path is not None and empty_record(path):
         path = None  # it failed before its first step: nothing to record, nothing lost
+    stopped = code in (EXIT_INTERRUPTED, EXIT_TERMINATED)
+    if stopped and not trained and path is not None and (not path.exists()
+                                                          or empty_record(path)):
+        # A stop during start-up: nothing was recorded, so nothing is damaged or lost.
+        print(f"espo: stopped before the run's first step; {path} "
+              + ("holds no messages" if path.exists() else "was never written"), flush=True)
+        path = None
     if recorder is not None and recorder.poll() not in (None, EXIT_OK) \
             and not outcome.record_broken:
         messages.append(f"espo: {recorder.name} {recorder.ended()}{recorder.last_lines()}")

@@ -65,3 +65,14 @@ def ignore_stop_signals() -> None:
     if threading.current_thread() is threading.main_thread():
         for sig in STOP_SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
+
+
+def release_stop_signals() -> int | None:
+    """Ends :func:`hold_stop_signals` for a command that handles stops itself: SIGINT raises
+    KeyboardInterrupt again (:func:`take_sigint`) and SIGTERM has its default action back;
+    returns the stop noted while held (the command then stops before doing anything)."""
+    if threading.current_thread() is threading.main_thread():
+        if signal.getsignal(signal.SIGTERM) is _note_stop:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        take_sigint()
+    return stop_noted()
