@@ -196,6 +196,8 @@ def test_a_sim_paused_mid_rollout_is_sent_the_command_again_and_answers_it_once(
     assert count(RESENT, run.output) >= 2  # 2 s paused: sent again at least every 0.5 s
     assert count(EARLIER, run.output) >= 1  # the repeats' answers: dropped
     the_sim.stop()
+    # Its exit report is printed as it stops: killed after Proc.stop's 10 s, it has none.
+    assert the_sim.popen.returncode == 0, (the_sim.popen.returncode, the_sim.output)
     assert count(ANSWERED_AGAIN, the_sim.output) >= 1  # the repeats: answered, not stepped
 
 
