@@ -72,9 +72,10 @@ class NodeEntry:
     for every node, even after a stop signal."""
     stop_errors: ErrorTypes = Exception
     """What a stop signal that shut the context down makes the node's code raise once the
-    node exists: a stop (exit 0), not a crash. rclpy's executor checks ``context.ok()``, then
-    builds its wait set, which raises RCLError "the given context is not valid" when a stop
-    signal came in between (tests/test_stop_races.py)."""
+    node exists, or while it is built: a stop (exit 0), not a crash. rclpy's executor checks
+    ``context.ok()``, then builds its wait set, which raises RCLError "the given context is
+    not valid" when a stop signal came in between (tests/test_stop_races.py); a node built
+    on a context shut down meanwhile raises RCLError "context is invalid"."""
     own_signals: bool = False
     """SIGINT and SIGTERM raise KeyboardInterrupt where the node's code runs, with the
     context still valid (rclpy's handlers are off), so the node can still publish its last
@@ -137,7 +138,10 @@ def error_code(entry: NodeEntry, run: NodeRun, err: Exception) -> int:
         return print_error(entry, str(err), EXIT_USAGE)
     if isinstance(err, ParameterException):  # a -p value rclpy refuses (type, range)
         return print_error(entry, parameter_error(err), EXIT_USAGE)
-    if run.node is not None and not rclpy.ok() and isinstance(err, entry.stop_errors):
+    # A stop signal shut the context down under the node's code: inside serve, or while the
+    # node was being built (rclpy's handlers chain to the hold, so the stop is noted).
+    stopped = run.node is not None or stop_noted() is not None
+    if stopped and not rclpy.ok() and isinstance(err, entry.stop_errors):
         return EXIT_OK
     for types, code in entry.errors:
         if isinstance(err, types):
