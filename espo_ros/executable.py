@@ -7,6 +7,6 @@ from espo_ros.run.signals import hold_stop_signals
 
 def main() -> int:
     hold_stop_signals()
-    from espo_ros.cli import main as cli_main
+    from espo_ros.cli import main as cli_main  # after the hold: its imports take seconds
 
     return cli_main()

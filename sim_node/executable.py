@@ -6,6 +6,7 @@ from espo_ros.run.signals import hold_stop_signals
 
 def main() -> int:
     hold_stop_signals()
+    # After the hold: the node's imports take seconds.
     from sim_node.sim_node import main as node_main
 
     return node_main()
