@@ -58,6 +58,7 @@ from espo_ros.run.folder import (
     default_run_name,
     resolve_checkpoint,
 )
+from espo_ros.run.hints import NODE_HINTS
 from espo_ros.run.run_lock import hold_run_folder
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
@@ -160,7 +161,7 @@ class LearnerNode(Node):
             from espo_ros.run.session import config_from_checkpoint  # torch: resume only
 
             cfg = config_from_checkpoint(resolve_checkpoint(resume),
-                                         {**file_layer, **self.given})
+                                         {**file_layer, **self.given}, NODE_HINTS)
         else:
             cfg = build_config(task, config_file, overrides)
         for name, have in (("task", sim_task), ("num_envs", sim_num_envs)):
@@ -297,7 +298,7 @@ def _train_locked(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig, run
         node.publish_update(row)
         node.publish_policy(trainer)
 
-    run_training(trainer, folder, resume, extra_callbacks=[after_update],
+    run_training(trainer, folder, resume, hints=NODE_HINTS, extra_callbacks=[after_update],
                  progress_line=log.info)
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
     rejected = sum(env.rejected.values())

@@ -69,6 +69,11 @@ def test_a_resume_by_hand_trains_on_with_the_runs_stored_settings(procs, tmp_pat
     assert len(rows) == 2
     assert all(int(r["ESPO/SamplesUsed"]) <= 800 * 1.1 for r in rows), rows  # not 16000
     assert json.loads((run / "config.json").read_text())["steps_per_epoch"] == 800
+    # Nothing left to do: the hint names the node's parameter, not espo train's --epochs.
+    code, output = learner("-p", f"resume:={run}", "-p", "epochs:=2")
+    assert code == 2, output
+    assert ("learner_node: error: nothing to do: the checkpoint has 2 epochs done and "
+            "-p epochs:=2 asks for no more; ask for more (-p epochs:=3 or above)") in output
 
 
 def test_a_resume_of_no_checkpoint_is_one_line_and_leaves_no_folder(tmp_path) -> None:

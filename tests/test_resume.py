@@ -205,8 +205,8 @@ def test_nothing_to_do_is_said_and_fails_before_any_file_changes(finished: Path)
                               capture_output=True, text=True, timeout=120)
         assert done.returncode == 2
         assert done.stderr.strip() == (
-            f"espo: error: nothing to do: the checkpoint has 2 epochs done, --epochs is "
-            f"{epochs}; ask for more (--epochs 3 or above) to continue the run")
+            f"espo: error: nothing to do: the checkpoint has 2 epochs done and --epochs "
+            f"{epochs} asks for no more; ask for more (--epochs 3 or above) to continue the run")
     assert files_of(finished.parent) == before
 
 

@@ -21,6 +21,7 @@ from espo_ros.envs.tasks import FIXED_LENGTH_TASKS
 from espo_ros.record.bag import bag_file_name, bag_files, bag_index
 from espo_ros.record.metadata import omnisafe_config
 from espo_ros.record.report_data import EPISODES, episode_final
+from espo_ros.run.hints import CLI_HINTS, SettingHints
 
 
 def default_run_name(cfg: TrainConfig) -> str:
@@ -144,9 +145,11 @@ class CheckpointWriteError(OSError):
     update (written atomically, so whole) or none; progress.csv and the record go on to the
     update that could not be kept."""
 
-    def __init__(self, folder: RunFolder, epoch: int, saved: int, err: OSError):
+    def __init__(self, folder: RunFolder, epoch: int, saved: int, err: OSError,
+                 hints: SettingHints = CLI_HINTS):
         reason = err.strerror or str(err)
-        kept = (f"the checkpoint of update {saved} stays: continue with --resume {folder.path}"
+        kept = (f"the checkpoint of update {saved} stays: continue with "
+                f"{hints.resume(folder.path)}"
                 if saved > 0 and folder.checkpoint_path().exists()
                 else "no checkpoint of this run was written")
         super().__init__(f"cannot write the checkpoint of update {epoch} to "

@@ -30,15 +30,18 @@ from espo_ros.run.folder import (
     resolve_checkpoint,
     short_epoch_warning,
 )
+from espo_ros.run.hints import CLI_HINTS, SettingHints
 from espo_ros.run.signals import raise_terminated
 
 
-def nothing_to_do(done: int, epochs: int) -> str:
-    return (f"nothing to do: the checkpoint has {done} epochs done, --epochs is {epochs}; "
-            f"ask for more (--epochs {done + 1} or above) to continue the run")
+def nothing_to_do(done: int, epochs: int, hints: SettingHints = CLI_HINTS) -> str:
+    return (f"nothing to do: the checkpoint has {done} epochs done and {hints.epochs(epochs)} "
+            f"asks for no more; ask for more ({hints.epochs(done + 1)} or above) to continue "
+            "the run")
 
 
-def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> TrainConfig:
+def config_from_checkpoint(path: str | Path, overrides: dict | None = None,
+                           hints: SettingHints = CLI_HINTS) -> TrainConfig:
     """The run's stored config with overrides (typically a larger ``epochs``), checked.
 
     Refused (ConfigError, before any file is touched): a change of a setting fixed for the
@@ -62,7 +65,7 @@ def config_from_checkpoint(path: str | Path, overrides: dict | None = None) -> T
     cfg = build_config(stored.pop("task"), overrides=stored)
     check_resumable(meta["config"], cfg.to_dict())
     if cfg.epochs <= int(meta["epoch"]):
-        raise ConfigError(nothing_to_do(int(meta["epoch"]), cfg.epochs))
+        raise ConfigError(nothing_to_do(int(meta["epoch"]), cfg.epochs, hints))
     changed = changed_settings(meta["config"], cfg.to_dict())
     if changed:
         print("espo: resuming with changed settings: " + ", ".join(
@@ -85,7 +88,8 @@ def _sigterm_as_interrupt() -> Callable[[], None]:
 
 def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
                  extra_callbacks: list[Callback] | None = None,
-                 progress_line: Callable[[str], object] | None = None) -> None:
+                 progress_line: Callable[[str], object] | None = None,
+                 hints: SettingHints = CLI_HINTS) -> None:
     """The epoch loop with the run folder's outputs: rows, progress lines, checkpoints.
 
     Ends after ``cfg.epochs`` updates, or after the update whose callback returned False.
@@ -96,6 +100,7 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
     tens of milliseconds with 16 envs) and writes that copy. A resumed run first drops the
     progress rows the checkpoint has not seen (a run that went on after it).
     ``progress_line`` takes each update's progress line (a node's logger); default stdout.
+    ``hints``: how the messages name the settings (espo's flags, or a node's parameters).
     """
     cfg = trainer.cfg
     # Process-wide, so it is set here by the run and not by the Trainer: 1 thread keeps
@@ -109,7 +114,7 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
         path = resolve_checkpoint(resume)
         exact = resume_trainer(trainer, path)
         if trainer.epoch >= cfg.epochs:
-            raise ConfigError(nothing_to_do(trainer.epoch, cfg.epochs))
+            raise ConfigError(nothing_to_do(trainer.epoch, cfg.epochs, hints))
         cut = folder.cut_rows(trainer.epoch)
         print(f"espo: resuming from {path} after update {trainer.epoch}"
               + (f"; dropped {cut} later progress rows" if cut else "")
@@ -126,7 +131,8 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
             try:
                 save_state(folder.checkpoint_path(), last["state"])
             except OSError as err:
-                raise CheckpointWriteError(folder, last["epoch"], last["saved"], err) from None
+                raise CheckpointWriteError(folder, last["epoch"], last["saved"], err,
+                                           hints) from None
             last["saved"] = last["epoch"]
 
     # The progress line comes last: once it shows, the update is in progress.csv, published
@@ -153,7 +159,7 @@ def run_training(trainer: Trainer, folder: RunFolder, resume: str | Path | None,
         else:
             save()
             print(f"espo: stopped ({reason}); checkpoint of update {last['epoch']} in "
-                  f"{folder.checkpoint_path()}; continue it with --resume {folder.path}",
+                  f"{folder.checkpoint_path()}; continue it with {hints.resume(folder.path)}",
                   file=sys.stderr, flush=True)
         raise
     finally:
