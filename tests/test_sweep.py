@@ -25,7 +25,7 @@ GRID = {"tasks": ["SafetyHopperVelocity-v1"], "algos": ["espo", "pcpo"], "seeds"
 
 
 def test_the_grid_is_tasks_by_algorithms_by_variants_by_seeds_with_the_campaigns_names():
-    spec = spec_from_mapping({**GRID, "settings": ["gamma=0.98"],
+    spec = spec_from_mapping({**GRID, "settings": ["gamma=0.98", "checkpoint_every=1"],
                               "task_settings": {"SafetyHopperVelocity-v1": ["cost_limit=20"]},
                               "variants": {"paper": {"settings": ["pcpo_step=paper"],
                                                      "algos": ["pcpo"]},

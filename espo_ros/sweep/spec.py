@@ -84,8 +84,10 @@ class SweepSpec:
                         found.append(Trial(
                             run_name(task, algo, seed, self.envs_of(task), variant), task,
                             algo, seed, self.envs_of(task), variant,
-                            (*TRIAL_SETTINGS, *self.settings,
-                             *self.task_settings.get(task, []), *items),
+                            # An item given twice (the campaigns' own
+                            # checkpoint_every=1) is passed once.
+                            tuple(dict.fromkeys((*TRIAL_SETTINGS, *self.settings,
+                                                 *self.task_settings.get(task, []), *items))),
                             epochs=self.epochs, steps_per_epoch=self.steps_per_epoch,
                             transport=self.transport))
         return found
