@@ -58,7 +58,7 @@ def test_a_digest_gives_back_the_rows_it_was_written_from_types_and_non_finite_v
 
 
 @pytest.mark.parametrize("campaign", ["campaign_nav", "campaign_hopper",
-                                      "campaign_hopper_fisher"])
+                                      "campaign_hopper_fisher", "campaign_reacher"])
 def test_the_committed_digests_load_under_the_names_run_name_gives_them(campaign):
     for path in sorted((RESULTS / campaign / "digests").glob("*.json")):
         run, cfg = read_digest(path)
@@ -286,17 +286,6 @@ def test_a_campaigns_sweep_file_describes_the_runs_committed_for_it(file):
                           "transport", "settings", "task_settings", "variants", "out"]
     out = REPO / spec["out"]
     trials = sweep_trials(spec)
-    if not (out / "digests").is_dir():  # records lost before digests: what the report says
-        tasks = json.loads((out / "results.json").read_text())["tasks"]
-        assert sorted(n for t in tasks.values() for a in t["algos"].values()
-                      for n in a["runs"]) == sorted(n for n, _ in trials)
-        for task, t in tasks.items():  # the settings of the task's first run
-            for item in [*spec["settings"], *spec["task_settings"][task]]:
-                key, _, value = item.partition("=")
-                assert str(t["config"][key]) == value, (task, key)
-            assert (t["config"]["epochs"], t["config"]["steps_per_epoch"]) == \
-                (spec["epochs"], spec["steps_per_epoch"])
-        return
     assert sorted(p.stem for p in (out / "digests").glob("*.json")) == \
         sorted(n for n, _ in trials)
     for name, settings in trials:
@@ -307,6 +296,17 @@ def test_a_campaigns_sweep_file_describes_the_runs_committed_for_it(file):
         for item in settings:
             key, _, value = item.partition("=")
             assert str(cfg[key]).lower() == value.lower(), (name, key)
+
+
+def test_the_committed_reacher_report_rebuilds_from_its_digests(tmp_path):
+    from espo_ros.cli import main as espo
+
+    committed = RESULTS / "campaign_reacher"
+    shutil.copytree(committed / "digests", tmp_path / "digests")
+    shutil.copy(committed / "sweep.yaml", tmp_path / "sweep.yaml")
+    assert espo(["report", str(tmp_path)]) == 0
+    rebuilt, want = (json.loads((d / "results.json").read_text()) for d in (tmp_path, committed))
+    assert rebuilt["tasks"] == want["tasks"]
 
 
 def test_a_folder_espo_sweep_writes_is_read_by_its_trials(tmp_path):
