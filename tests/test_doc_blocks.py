@@ -38,12 +38,15 @@ CHECKED_ELSEWHERE = {"README.md": ["espo: training espo on SafetyHopperVelocity-
 class Block:
     doc: str
     line: int
-    marker: str
+    fence: str
+    """The opening fence line (```console, ```bash, ```)."""
+    above: str
+    """The line above the fence (where a ``<!-- not run by the tests: WHY -->`` goes)."""
     lines: list[str]
 
     @property
     def is_console(self) -> bool:
-        return self.marker.endswith("console") or any(
+        return self.fence.endswith("console") or any(
             line.startswith("$ ") for line in self.lines)
 
 
@@ -53,9 +56,8 @@ def blocks(path: Path) -> list[Block]:
     while i < len(text):
         if text[i].lstrip().startswith("```"):
             end = next(j for j in range(i + 1, len(text)) if text[j].lstrip().startswith("```"))
-            above = text[i - 1] if i else ""
-            found.append(Block(str(path.relative_to(REPO)), i + 1, text[i].strip() + " " + above,
-                               text[i + 1:end]))
+            found.append(Block(str(path.relative_to(REPO)), i + 1, text[i].strip(),
+                               text[i - 1] if i else "", text[i + 1:end]))
             i = end + 1
         else:
             i += 1
@@ -74,8 +76,8 @@ def listed(block: Block, table: dict[str, list[str]]) -> bool:
 def test_every_console_block_is_run_or_says_why_not() -> None:
     unmarked = []
     for block in all_console_blocks():
-        above = block.marker.split(" ", 1)[1] if " " in block.marker else ""
-        if not (listed(block, RUN) or listed(block, CHECKED_ELSEWHERE) or NOT_RUN.match(above)):
+        if not (listed(block, RUN) or listed(block, CHECKED_ELSEWHERE)
+                or NOT_RUN.match(block.above)):
             unmarked.append(f"{block.doc}:{block.line}: {block.lines[0][:80]}")
     assert not unmarked, ("console blocks neither run by tests/test_doc_blocks.py nor "
                           "preceded by '<!-- not run by the tests: WHY -->':\n"
