@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.float_kernels import pin_float_kernels
 from espo_ros.run import domain as dom
@@ -322,3 +324,47 @@ def record(tmp_path_factory) -> Path:
     found = sorted(out.glob("*.mcap"))  # inside the run folder (a rosbag2 bag)
     assert found, list(out.iterdir())
     return found[0]
+
+
+def decoded(path: Path) -> dict[str, list]:
+    """A record's messages per topic, decoded by mcap_ros2 (an implementation independent
+    of rclpy)."""
+    per_topic: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
+            per_topic.setdefault(channel.topic, []).append(msg)
+    return per_topic
+
+
+class Stranger:
+    """A peer of no run on the domain, as a hostile one would be: it learns the session of
+    the run in ``ns`` from the learner's signed commands (``on_command``), and ``flood``s on
+    a thread of its own from the start of a ``with`` block to its end."""
+
+    def __init__(self, node, ns: str):
+        from espo_msgs.msg import CommandBatch
+
+        from espo_ros.ros.qos import STEP_QOS
+
+        self.session = 0
+        self.sent = 0
+        self.stop = threading.Event()
+        node.create_subscription(CommandBatch, f"{ns}/learner/command", self.on_command,
+                                 STEP_QOS)
+        self.thread = threading.Thread(target=self.flood, daemon=True)
+
+    def on_command(self, msg) -> None:
+        if msg.mac and not self.session:
+            self.session = msg.session_id
+
+    def flood(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)

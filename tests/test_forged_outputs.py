@@ -12,14 +12,11 @@ from __future__ import annotations
 import secrets
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
+from conftest import Stranger, decoded, node_executable
 
 from espo_ros.contract import POLICY_CHECKPOINT_TYPE, foreign_topic
 from espo_ros.protocol import POLICY_SIGNED, Signer, read_key_file, write_key_file
@@ -36,38 +33,29 @@ FORGED_STATS_EPOCH = 4_000_000_000
 OTHER_SESSION = 0x0DDBA11
 
 
-class Rogue:
+class Rogue(Stranger):
     """Waits for the run's session (its signed commands) and its first policy, then publishes
     forged policies and stats until stopped."""
 
     def __init__(self, node, key: bytes):
-        from espo_msgs.msg import CommandBatch, PolicyCheckpoint, UpdateStats
+        from espo_msgs.msg import PolicyCheckpoint, UpdateStats
 
-        from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS, STEP_QOS
+        from espo_ros.ros.qos import LATCHED_QOS, STATS_QOS
 
+        super().__init__(node, NS)
         self.signer = Signer(key)
-        self.session = 0
         self.genuine: list = []  # the learner's policies, as the test saw them (MAC checked)
-        self.sent = 0
-        self.stop = threading.Event()
-        node.create_subscription(CommandBatch, f"{NS}/learner/command", self._on_command,
-                                 STEP_QOS)
         node.create_subscription(PolicyCheckpoint, f"{NS}/learner/policy", self._on_policy,
                                  LATCHED_QOS)
         self.policy_pub = node.create_publisher(PolicyCheckpoint, f"{NS}/learner/policy",
                                                 LATCHED_QOS)
         self.stats_pub = node.create_publisher(UpdateStats, f"{NS}/learner/stats", STATS_QOS)
-        self.thread = threading.Thread(target=self._flood, daemon=True)
-
-    def _on_command(self, msg) -> None:
-        if msg.mac and not self.session:
-            self.session = msg.session_id
 
     def _on_policy(self, msg) -> None:
         if self.signer.verify(POLICY_CHECKPOINT_TYPE, msg, POLICY_SIGNED):
             self.genuine.append(msg)
 
-    def _flood(self) -> None:
+    def flood(self) -> None:
         from espo_msgs.msg import PolicyCheckpoint, UpdateStats
 
         while not (self.session and self.genuine) and not self.stop.is_set():
@@ -84,23 +72,6 @@ class Rogue:
                     ep_ret=1e6, ep_cost=0.0, keys=["Metrics/EpRet"], values=[1e6], mac=mac))
                 self.sent += 2
             time.sleep(0.05)
-
-    def __enter__(self) -> Rogue:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
-
-
-def topics_of(path: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
-            out.setdefault(channel.topic, []).append(msg)
-    return out
 
 
 def report_counts(path: Path) -> dict[str, dict[str, int]]:
@@ -134,7 +105,7 @@ def test_forged_policies_and_stats_leave_the_record_and_espo_eval_as_the_runs(
 
     # With the run key: every forged output is on its foreign topic, counted as foreign,
     # and nothing of the run is lost or missing.
-    topics = topics_of(keyed)
+    topics = decoded(keyed)
     assert [s.epoch for s in topics[f"{NS}/learner/stats"]] == [0, 1, 2]
     assert {p.epoch for p in topics[f"{NS}/learner/policy"]} == {m.epoch for m in rogue.genuine}
     assert {s.epoch for s in topics[foreign_topic(f"{NS}/learner/stats")]} == {
@@ -161,7 +132,7 @@ def test_forged_policies_and_stats_leave_the_record_and_espo_eval_as_the_runs(
     assert f"epoch {FORGED_EPOCH}" not in evaluated.stdout + evaluated.stderr
 
     # Without the key the session still tells a replayed record's outputs from the run's.
-    plain_topics = topics_of(plain)
+    plain_topics = decoded(plain)
     assert {s.session_id for s in plain_topics[foreign_topic(f"{NS}/learner/stats")]} >= {
         OTHER_SESSION}
     assert OTHER_SESSION not in {p.session_id for p in plain_topics[f"{NS}/learner/policy"]}

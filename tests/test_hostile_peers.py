@@ -11,12 +11,11 @@ import csv
 import secrets
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import Stranger, node_executable
 
 from espo_ros.protocol import write_key_file
 
@@ -41,7 +40,7 @@ def inprocess_reference(out: Path) -> list[dict[str, str]]:
     return rows(out / "progress.csv")
 
 
-class Rogue:
+class Rogue(Stranger):
     """Sniffs a run in namespace ``ns`` and floods it with forged messages until stopped."""
 
     def __init__(self, node, ns: str):
@@ -50,20 +49,15 @@ class Rogue:
         from espo_ros.ros.qos import STEP_QOS
 
         self.node, self.ns = node, ns
-        self.session = 0
         self.step = -1
         self.sim_id = ""
-        self.sent = 0
-        self.stop = threading.Event()
-        node.create_subscription(CommandBatch, f"{ns}/learner/command", self._on_command,
-                                 STEP_QOS)
+        super().__init__(node, ns)
         node.create_subscription(StepBatch, f"{ns}/sim/transitions", self._on_step, STEP_QOS)
         self.command_pub = node.create_publisher(CommandBatch, f"{ns}/learner/command",
                                                  STEP_QOS)
         self.step_pub = node.create_publisher(StepBatch, f"{ns}/sim/transitions", STEP_QOS)
-        self.thread = threading.Thread(target=self._flood, daemon=True)
 
-    def _on_command(self, msg) -> None:
+    def on_command(self, msg) -> None:
         if msg.mac:  # the learner's (signed) commands; ours are skipped by their bad MAC
             self.session = msg.session_id
             self.step = max(self.step, msg.step_index)
@@ -72,7 +66,7 @@ class Rogue:
         if msg.mac and not self.sim_id:
             self.sim_id = msg.sim_id
 
-    def _flood(self) -> None:
+    def flood(self) -> None:
         from espo_msgs.msg import CommandBatch, StepBatch
 
         while not self.stop.is_set():
@@ -92,14 +86,6 @@ class Rogue:
                         truncated=[False] * 4, mac=list(secrets.token_bytes(32))))
                     self.sent += 3
             time.sleep(0.002)
-
-    def __enter__(self) -> Rogue:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
 
 
 def test_forged_commands_and_answers_change_nothing(procs, ros_node, tmp_path: Path) -> None:

@@ -11,14 +11,11 @@ import json
 import secrets
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import first_of_each_step, node_executable
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
+from conftest import Stranger, decoded, first_of_each_step, node_executable
 
 from espo_ros.protocol import write_key_file
 from espo_ros.record.loss_report import GapTracker, parse_report_line, report_line
@@ -98,16 +95,7 @@ def test_espo_train_reads_foreign_messages_as_not_lost(tmp_path: Path) -> None:
     assert not recording_outcome(record("x.mcap", "received=12 written=12"))[0]
 
 
-def decoded(path: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
-            out.setdefault(channel.topic, []).append(msg)
-    return out
-
-
-class Rogue:
+class Rogue(Stranger):
     """Learns the run's session from its signed commands, then sends one forged command
     with the run's session and step index 1e12, and floods both step topics with messages
     of other sessions (random ones, one fixed, and session 0) until stopped."""
@@ -117,21 +105,12 @@ class Rogue:
 
         from espo_ros.ros.qos import STEP_QOS
 
-        self.session = 0
-        self.sent = 0
-        self.stop = threading.Event()
-        node.create_subscription(CommandBatch, f"{NS}/learner/command", self._on_command,
-                                 STEP_QOS)
+        super().__init__(node, NS)
         self.command_pub = node.create_publisher(CommandBatch, f"{NS}/learner/command",
                                                  STEP_QOS)
         self.step_pub = node.create_publisher(StepBatch, f"{NS}/sim/transitions", STEP_QOS)
-        self.thread = threading.Thread(target=self._flood, daemon=True)
 
-    def _on_command(self, msg) -> None:
-        if msg.mac and not self.session:
-            self.session = msg.session_id
-
-    def _flood(self) -> None:
+    def flood(self) -> None:
         from espo_msgs.msg import CommandBatch, StepBatch
 
         while not self.session and not self.stop.is_set():
@@ -153,14 +132,6 @@ class Rogue:
                     costs=[0.0] * 4, terminated=[False] * 4, truncated=[False] * 4))
                 self.sent += 2
             time.sleep(0.003)
-
-    def __enter__(self) -> Rogue:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
 
 
 def recorder(procs, out: Path, *extra: str):

@@ -12,9 +12,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import ANSWERED_AGAIN, first_of_each_step, node_executable
+from conftest import ANSWERED_AGAIN, decoded, first_of_each_step, node_executable
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from espo_ros.record.loss_report import parse_report_line
 from espo_ros.record.reader import inspect, iter_messages
@@ -51,16 +50,6 @@ def answered_again(run_dir: Path) -> int:
         return 0
     found = ANSWERED_AGAIN.search(log.read_text())
     return int(found.group(1)) if found else 0
-
-
-def decoded(path: Path) -> dict[str, list]:
-    """Every message decoded by mcap_ros2 (an implementation independent of rclpy)."""
-    per_topic: dict[str, list] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
-            per_topic.setdefault(channel.topic, []).append(msg)
-    return per_topic
 
 
 @pytest.mark.parametrize("mode", ["ros", "inprocess"])
