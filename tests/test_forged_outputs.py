@@ -74,6 +74,13 @@ class Rogue(Stranger):
             time.sleep(0.05)
 
 
+def wait_for_publisher(node, topic: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not node.get_publishers_info_by_topic(topic):
+        assert time.monotonic() < deadline, f"no publisher of {topic} in {timeout:g} s"
+        time.sleep(0.1)
+
+
 def report_counts(path: Path) -> dict[str, dict[str, int]]:
     report = inspect(path).metadata["espo_recording"]
     return {topic: parse_report_line(line) for topic, line in report.items()}
@@ -89,12 +96,16 @@ def test_forged_policies_and_stats_leave_the_record_and_espo_eval_as_the_runs(
     for rec in recorders:
         rec.wait_for("recording", timeout=60)
     with Rogue(ros_node, read_key_file(key_file)) as rogue:
-        procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={NS}",
-               "-p", "num_envs:=4", "-p", f"key_file:={key_file}"])
         learner = procs([node_executable("learner_node"), "--ros-args", "-r", f"__ns:={NS}",
                          "-p", f"run_dir:={tmp_path / 'run'}", "-p", f"key_file:={key_file}",
                          "-p", "steps_per_epoch:=800", "-p", "critic_iters:=1",
                          "-p", "epochs:=3", "-p", "wait_for_recorder:=true"])
+        # The sim only once the learner is on the graph: wait_for_recorder holds the run for
+        # one recorder, and the learner has then long seen the other one too (CI once lost
+        # the keyed record's first stats to the plain recorder matching first).
+        wait_for_publisher(ros_node, f"{NS}/learner/stats", timeout=60)
+        procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={NS}",
+               "-p", "num_envs:=4", "-p", f"key_file:={key_file}"])
         assert learner.wait(timeout=300) == 0, learner.output
         time.sleep(0.5)  # forged messages after the run's last ones, too
         for rec in recorders:
