@@ -27,13 +27,16 @@ def test_a_setting_set_while_waiting_for_the_sims_is_refused_saying_why(
                    type=ParameterType.PARAMETER_DOUBLE, double_value=5.0)),
                Parameter(name="cost_limit", value=ParameterValue(
                    type=ParameterType.PARAMETER_STRING, string_value="abc"))]
+    # Asked again if no answer comes: an answer sent before this client's reply reader
+    # matched is lost on a loaded machine (CI once), and a refused change repeats safely.
     results = call_service(set_params, SetParameters.Request(parameters=changes),
-                           timeout=120).results
+                           timeout=120, resend_after=5.0).results
     for result, name in zip(results, ("gamma", "cost_limit"), strict=True):
         assert not result.successful, name
         assert f"training setting {name} cannot be changed" in result.reason, result.reason
         assert "waiting for its sims" in result.reason and f"-p {name}:=VALUE" in result.reason
-    got = call_service(get_params, GetParameters.Request(names=["gamma"])).values
+    got = call_service(get_params, GetParameters.Request(names=["gamma"]),
+                       resend_after=5.0).values
     assert got[0].double_value == 0.97  # what it was started with, still
     learner.stop()
     assert "Traceback" not in learner.output, learner.output
