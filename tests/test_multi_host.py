@@ -217,10 +217,13 @@ def test_sims_in_another_network_namespace_train_like_inprocess(hosts, procs,
         sim_cmds, learner_cmd = node_commands(tmp_path)
         started = time.monotonic()
         sims = [procs(hosts.exec(hosts.sim_ns, hosts.learner_addr, cmd)) for cmd in sim_cmds]
-        learner = procs(hosts.exec(hosts.learner_ns, hosts.sim_addr, learner_cmd))
+        # 90 s to find the sims, not 30: on a loaded CI machine the learner once gave up on
+        # the second sim 30 s after its start, the sims being ready only late in that window.
+        learner = procs(hosts.exec(hosts.learner_ns, hosts.sim_addr,
+                                   [*learner_cmd, "--connect-timeout", "90"]))
         shm: set[str] = set()
         ports = {"learner": set(), "sims": set()}
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 180
         while learner.popen.poll() is None and time.monotonic() < deadline:
             for proc in (learner, *sims):
                 for pid in family(proc.popen.pid):
