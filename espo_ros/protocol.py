@@ -32,6 +32,7 @@ from typing import Any
 
 from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
+    ENV_SPEC_TYPE,
     POLICY_CHECKPOINT_TYPE,
     RESET_TYPE,
     RUN_INFO_TYPE,
@@ -79,6 +80,7 @@ SIGNED_LEAD: dict[str, tuple[str, ...]] = {
     RUN_INFO_TYPE: ("session_id", "learner_id", "authenticated", "metadata_json"),
     UPDATE_STATS_TYPE: ("session_id",),
     POLICY_CHECKPOINT_TYPE: ("session_id",),
+    ENV_SPEC_TYPE: ("sim_id",),
 }
 """Per signed type, the fields its MAC covers first (:func:`signed_fields`)."""
 COMMAND_SIGNED = signed_fields(COMMAND_BATCH_TYPE, SIGNED_LEAD[COMMAND_BATCH_TYPE])
@@ -92,6 +94,9 @@ STATS_SIGNED = signed_fields(UPDATE_STATS_TYPE, SIGNED_LEAD[UPDATE_STATS_TYPE])
 POLICY_SIGNED = signed_fields(POLICY_CHECKPOINT_TYPE, SIGNED_LEAD[POLICY_CHECKPOINT_TYPE])
 """The learner's outputs that the record, ``espo eval``, ``espo report`` and policy_node
 trust: signed in the run's session as its commands are."""
+SPEC_SIGNED = signed_fields(ENV_SPEC_TYPE, SIGNED_LEAD[ENV_SPEC_TYPE])
+"""EnvSpec's signed fields: it has no session (it comes before one), and its MAC tells a
+learner which of the sims that share a namespace was started with its run's key."""
 
 
 class KeyFileError(ValueError):

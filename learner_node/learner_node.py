@@ -332,10 +332,11 @@ def _train_locked(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig, run
                  progress_line=log.info)
     log.info(f"done: {trainer.total_steps} env steps in {trainer.epoch} updates")
     rejected = sum(env.rejected.values())
-    if rejected or env.resent or env.resent_resets:
+    if rejected or env.resent or env.resent_resets or env.stranger_resets:
         log.warn(f"answers rejected: {rejected} ({env.rejection_summary() or 'none'}); "
                  f"commands sent again: {env.resent}; resets sent again: "
-                 f"{env.resent_resets}; answers to earlier steps dropped: {env.earlier}")
+                 f"{env.resent_resets}; answers to earlier steps dropped: {env.earlier}; "
+                 f"reset answers of another run's sim: {env.stranger_resets}")
     return 0
 
 

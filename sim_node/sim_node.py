@@ -51,7 +51,8 @@ from sim_node.params import PARAMETER_NAMES
 class SimNode(SimLifecycle):
     # ---------------------------------------------------------------- messages
     def publish_spec(self) -> None:
-        self.spec_pub.publish(spec_msg(self.env, self.last_seed, self.sim_id, self.sim_time_ns))
+        self.spec_pub.publish(spec_msg(self.env, self.last_seed, self.sim_id, self.sim_time_ns,
+                                      self.signer))
 
     def reject(self, reason: str, step_index: int, what: str = "command") -> None:
         """Counts a rejected message; logs and reports it on /diagnostics (at most 10 a

@@ -25,6 +25,7 @@ from espo_msgs.msg import (
 
 from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
+    ENV_SPEC_TYPE,
     POLICY_CHECKPOINT_TYPE,
     RUN_INFO_TYPE,
     STEP_BATCH_TYPE,
@@ -36,6 +37,7 @@ from espo_ros.protocol import (
     NO_SESSION,
     POLICY_SIGNED,
     RUN_INFO_SIGNED,
+    SPEC_SIGNED,
     STATS_SIGNED,
     STEP_SIGNED,
     Signer,
@@ -137,9 +139,11 @@ def command_msg(actions: np.ndarray, step_index: int, stamp_ns: int | None = Non
         actions, step_index, stamp_ns, session_id, first_env), signer))
 
 
-def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = None) -> EnvSpec:
-    """The latched EnvSpec of a sim's vector env."""
-    return to_msg(EnvSpec, spec_fields(env, seed, sim_id, stamp_ns))
+def spec_msg(env: SafeVectorEnv, seed: int, sim_id: str, stamp_ns: int | None = None,
+             signer: Signer | None = None) -> EnvSpec:
+    """The latched EnvSpec of a sim's vector env, signed under the run key if there is one."""
+    return to_msg(EnvSpec, _signed(ENV_SPEC_TYPE, SPEC_SIGNED,
+                                   spec_fields(env, seed, sim_id, stamp_ns), signer))
 
 def check_command(msg: CommandBatch, expected_step: int, num_envs: int,
                   act_dim: int, first_env: int = 0) -> str | None:

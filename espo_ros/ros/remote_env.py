@@ -51,11 +51,14 @@ from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's
     SimMismatchError,
     SimTimeoutError,
 )
-from espo_ros.ros.sim_specs import check_alone, check_fit
+from espo_ros.ros.sim_specs import check_alone, check_fit, strangers_told_apart
 from espo_ros.ros.taker import SubscriptionTaker
 
 # A reset answer not back within this is taken as lost and asked for again.
 RESET_RESEND_S = 1.0
+# With a run key: how long after the settle second a second sim in a namespace may take to
+# send its EnvSpec, which tells it apart as another run's.
+STRANGER_SPEC_WAIT_S = 5.0
 
 
 class RemoteVectorEnv:
@@ -74,12 +77,14 @@ class RemoteVectorEnv:
         self.earlier = 0  # answers to earlier steps: repeats of re-sent commands, or stale
         self.resent = 0
         self.resent_resets = 0
+        self.stranger_resets = 0  # reset answers of another run's sim in a shared namespace
         self.leased: set[str] = set()  # namespaces whose sim a reset leased to this session
         self.report_limit = RateLimit(per_second=10)
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.cond = threading.Condition()
         self.taker = SubscriptionTaker(node)
-        self.links = [SimLink(node, ns, self.cond, self.taker) for ns in namespaces]
+        self.links = [SimLink(node, ns, self.cond, self.taker, self.signer)
+                      for ns in namespaces]
         try:
             self._connect(connect_timeout)
         except BaseException:
@@ -105,12 +110,17 @@ class RemoteVectorEnv:
         except SimTimeoutError as err:
             raise SimTimeoutError(f"{err}: {', '.join(missing())} (is sim_node running in "
                                   "that namespace, in this ROS_DOMAIN_ID?)") from None
-        # Discovery of a second sim in a namespace may lag the first EnvSpec a little.
+        # Discovery of a second sim in a namespace may lag the first EnvSpec a little; with
+        # a run key, its EnvSpec (another run's, without our MAC) may lag its discovery.
         settle = time.monotonic() + 1.0
+        told_by = settle + (STRANGER_SPEC_WAIT_S if self.signer.enabled else 0.0)
         while True:
-            for link in self.links:
-                check_alone(self.node, link)
-            if time.monotonic() > settle:
+            untold = [link for link in self.links
+                      if not strangers_told_apart(self.node, link)]
+            now = time.monotonic()
+            if untold and (now > told_by or not self.signer.enabled):
+                check_alone(self.node, untold[0])
+            if now > settle and not untold:
                 break
             time.sleep(0.1)
         for link in self.links:
@@ -205,6 +215,14 @@ class RemoteVectorEnv:
                         self.resent_resets += 1
                     time.sleep(0.001)
                 result = future.result()
+                if (link.foreign_specs and deadline.left() > 0.5 and not self.signer.verify(
+                        RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED)):
+                    # Another run's sim shares the reset service and answered first (it
+                    # refuses an unknown key): ask again until our own sim's answer comes.
+                    self.stranger_resets += 1
+                    calls[id(link)] = link.reset_client.call_async(
+                        self._reset_request(seed, link))
+                    continue
                 if (result.success or not result.message.startswith(LEASED)
                         or deadline.left() < 0.5):
                     break

@@ -17,6 +17,7 @@ from espo_msgs.srv import Reset
 from rclpy.node import Node
 
 from espo_ros.contract import (
+    ENV_SPEC_TYPE,
     LEARNER_COMMAND,
     SIM_RESET,
     SIM_SPEC,
@@ -25,7 +26,7 @@ from espo_ros.contract import (
     in_namespace,
 )
 from espo_ros.envs.groups import LocalGroup
-from espo_ros.protocol import Signer
+from espo_ros.protocol import SPEC_SIGNED, Signer
 from espo_ros.ros.convert import check_answer, spec_to_dict
 from espo_ros.ros.fast_cdr import deserialize
 from espo_ros.ros.qos import LATCHED_QOS, STEP_QOS
@@ -85,12 +86,15 @@ class SimLink:
     sequence in the order sent."""
 
     def __init__(self, node: Node, namespace: str, cond: threading.Condition,
-                 taker: SubscriptionTaker):
+                 taker: SubscriptionTaker, signer: Signer | None = None):
         ns = namespace.rstrip("/")
         self.namespace = ns or "/"
         self.cond = cond
+        self.signer = signer or Signer(None)
         self.spec: dict | None = None
         self.spec_fixed = False  # set once connected: later EnvSpecs (a replay) change nothing
+        # EnvSpecs without this run key's MAC: sims of another run sharing the namespace.
+        self.foreign_specs = 0
         self.spec_topic = in_namespace(ns, SIM_SPEC)
         self.groups: list[LocalGroup] = []  # this sim's parts of the run's env groups
         self.next_step = 0  # the index of the next command sent
@@ -105,6 +109,9 @@ class SimLink:
 
     def _on_spec(self, msg: EnvSpec) -> None:
         with self.cond:
+            if not self.signer.verify(ENV_SPEC_TYPE, msg, SPEC_SIGNED):
+                self.foreign_specs += 1
+                return
             if self.spec_fixed:
                 return  # a sim's reset re-publishes it unchanged; anything else is foreign
             self.spec = spec_to_dict(msg)

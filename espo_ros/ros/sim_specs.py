@@ -13,21 +13,37 @@ from espo_ros.envs.multi_objective import objective_names
 from espo_ros.ros.sim_link import SimLink, SimMismatchError
 
 
+def spec_publishers(node: Node, link: SimLink) -> list:
+    return node.get_publishers_info_by_topic(link.spec_topic)
+
+
+def strangers_told_apart(node: Node, link: SimLink) -> bool:
+    """Whether every other sim publishing ``link``'s sim/spec is known to be another run's:
+    with a run key, each has sent an EnvSpec without this key's MAC. Without a key no sim
+    can be told from another."""
+    extra = len(spec_publishers(node, link)) - 1
+    return extra <= 0 or (link.signer.enabled and link.foreign_specs >= extra)
+
+
 def check_alone(node: Node, link: SimLink) -> None:
-    """One namespace, one sim: a second publisher of sim/spec (a sim of another run in
-    this domain and namespace, a replay) shares its command topic and reset service, so
-    which sim a reset leases is a race; refuse it, naming them."""
-    pubs = node.get_publishers_info_by_topic(link.spec_topic)
-    if len(pubs) > 1:
-        names = ", ".join(sorted(
-            f"{p.node_namespace.rstrip('/')}/{p.node_name}"
-            if p.node_name != "_NODE_NAME_UNKNOWN_" else "a node not yet named"
-            for p in pubs))
-        raise SimMismatchError(
-            f"{len(pubs)} sim nodes in {link.namespace} ({names} publish "
-            f"{link.spec_topic}): another run shares this ROS domain and namespace; give "
-            "each run its own namespace or ROS domain (espo train picks a free domain "
-            "unless ROS_DOMAIN_ID is set)")
+    """One namespace, one sim of this run: a second publisher of sim/spec that is not told
+    apart as another run's (:func:`strangers_told_apart`) shares the command topic and
+    reset service, so which sim a reset leases is a race; refuse it, naming them."""
+    if strangers_told_apart(node, link):
+        return
+    pubs = spec_publishers(node, link)
+    names = ", ".join(sorted(
+        f"{p.node_namespace.rstrip('/')}/{p.node_name}"
+        if p.node_name != "_NODE_NAME_UNKNOWN_" else "a node not yet named"
+        for p in pubs))
+    how = ("the run key tells another run's sim by an EnvSpec without its MAC, and not "
+           "every other one sent such" if link.signer.enabled else
+           "without a run key (key_file) no sim can be told from another")
+    raise SimMismatchError(
+        f"{len(pubs)} sim nodes in {link.namespace} ({names} publish "
+        f"{link.spec_topic}; {how}): another run shares this ROS domain and namespace; "
+        "give each run its own namespace or ROS domain (espo train picks a free domain "
+        "unless ROS_DOMAIN_ID is set)")
 
 
 def check_fit(links: list[SimLink]) -> int:

@@ -15,3 +15,5 @@ uint32 env_index_offset          # global index of this node's first env (multi-
 string cost_description          # human-readable definition of the cost signal
 string[] objective_names         # a multi-objective task's rewards (StepBatch.reward_vectors
                                  # order); empty for a task with one reward
+uint8[] mac                      # HMAC-SHA256 under the run key (empty: unsigned): with a
+                                 # key, which sim of a shared namespace is this run's
