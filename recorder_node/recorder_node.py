@@ -8,7 +8,8 @@ finishes on SIGINT/SIGTERM (ignoring further ones until the file is done), and r
 topic what it received, wrote, found missing in the step sequence of the run's own session
 and received from outside it (foreign: other sessions; with key_file also messages without
 the run key's MAC). A foreign learner output (UpdateStats, PolicyCheckpoint, RunInfo: what
-the record's readers trust) is written on a hidden topic of its own,
+the record's readers trust) or, with key_file, an EnvSpec without the run key's MAC (a sim
+of another run in the same namespace) is written on a hidden topic of its own,
 ``/_foreign<topic>``, never on the run's. The run's session and metadata come from the
 learner's latched learner/run_info (RunInfo); with no metadata_file (ros2 run, ros2
 launch) that is the record's espo_run metadata. A failed write (disk full, file size
@@ -32,6 +33,7 @@ from rclpy.serialization import deserialize_message
 
 from espo_ros.contract import (
     COMMAND_BATCH_TYPE,
+    ENV_SPEC_TYPE,
     EXIT_OK,
     EXIT_RECORD_FAILED,
     POLICY_CHECKPOINT_TYPE,
@@ -50,6 +52,7 @@ from espo_ros.protocol import (
     COMMAND_SIGNED,
     POLICY_SIGNED,
     RUN_INFO_SIGNED,
+    SPEC_SIGNED,
     STATS_SIGNED,
     STEP_SIGNED,
     Signer,
@@ -174,8 +177,8 @@ class RecorderNode(Node):
             # Everything that arrived is written, foreign messages too: the record is
             # evidence; the report says which were the run's. A learner output that is not
             # the run's goes to its hidden foreign topic, where no reader takes it.
-            learner_output = topic.type_name in LEARNER_OUTPUTS
-            self.writer.write(self._channel(topic, foreign=learner_output and not own), data,
+            apart = topic.type_name in KEPT_APART
+            self.writer.write(self._channel(topic, foreign=apart and not own), data,
                               int(info["received_timestamp"]), int(info["source_timestamp"]))
             if own and topic.type_name == POLICY_CHECKPOINT_TYPE:
                 self.writer.flush_and_fsync()  # a checkpoint: make everything so far durable
@@ -184,6 +187,12 @@ class RecorderNode(Node):
     def _judge(self, topic: Topic, data: bytes, cls, signed: tuple[str, ...] | None) -> bool:
         """Whether a message is the run's own, counted as such (its step in the sequence) or
         as foreign: another session than the run info's, or a missing or wrong MAC."""
+        if topic.type_name == ENV_SPEC_TYPE:  # sent before any session: only the key tells
+            if self.signer.enabled and not self.signer.verify(
+                    ENV_SPEC_TYPE, deserialize_message(data, cls), SPEC_SIGNED):
+                self.gaps.reject(topic.name)
+                return False
+            return True
         if topic.type_name == POLICY_CHECKPOINT_TYPE:  # rare and numbered by no sequence
             msg = deserialize_message(data, cls)
             session, seq = msg.session_id, None
@@ -297,9 +306,11 @@ def _not_called(_data: bytes) -> None:
 SIGNED = {COMMAND_BATCH_TYPE: COMMAND_SIGNED, STEP_BATCH_TYPE: STEP_SIGNED,
           UPDATE_STATS_TYPE: STATS_SIGNED, POLICY_CHECKPOINT_TYPE: POLICY_SIGNED}
 """The session-scoped types and their signed fields (what a MAC check deserialises)."""
-LEARNER_OUTPUTS = frozenset({UPDATE_STATS_TYPE, POLICY_CHECKPOINT_TYPE, RUN_INFO_TYPE})
-"""What readers of a record trust (espo eval, espo report, policy_node): a foreign one is
-written on its foreign topic (:func:`espo_ros.contract.foreign_topic`)."""
+KEPT_APART = frozenset({UPDATE_STATS_TYPE, POLICY_CHECKPOINT_TYPE, RUN_INFO_TYPE,
+                        ENV_SPEC_TYPE})
+"""What readers of a record trust (espo eval, espo report, policy_node: the learner's outputs
+and the sims' EnvSpecs): a foreign one is written on its foreign topic
+(:func:`espo_ros.contract.foreign_topic`)."""
 
 
 class Recording:

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import signal
 import time
+from pathlib import Path
 
 import pytest
+from conftest import node_executable
 from test_hostile_peers import rows
 from test_session_faults import inprocess_reference, learner, sim
 
-from espo_ros.protocol import write_key_file
+from espo_ros.contract import ENV_SPEC_TYPE, foreign_topic
+from espo_ros.protocol import SPEC_SIGNED, Signer, read_key_file, write_key_file
 
 pytestmark = pytest.mark.ros
 
@@ -95,6 +98,10 @@ def test_keyed_runs_in_one_namespace_each_train_on_their_own_sim(procs, referenc
     ns = "/t_keyedns"
     seed1 = inprocess_reference(tmp_path / "reference1", "--seed", "1")
     keys = [write_key_file(tmp_path / f"run{k}.key") for k in (0, 1)]
+    out = tmp_path / "run0.mcap"  # run 0's recorder, with its key
+    recorder = procs([node_executable("recorder_node"), "--ros-args", "-r", f"__ns:={ns}",
+                      "-p", f"output:={out}", "-p", f"key_file:={keys[0]}"])
+    recorder.wait_for("recording", timeout=60)
     for k in (0, 1):
         sim(procs, ns, keys[k], "-p", f"seed:={k}").wait_for("ready", timeout=60)
     runs = [learner(procs, ns, tmp_path / f"run{k}", keys[k], "-p", f"seed:={k}")
@@ -104,6 +111,32 @@ def test_keyed_runs_in_one_namespace_each_train_on_their_own_sim(procs, referenc
         assert "Traceback" not in run.output
     assert rows(tmp_path / "run0" / "progress.csv") == reference
     assert rows(tmp_path / "run1" / "progress.csv") == seed1
+    recorder.stop()
+    assert recorder.popen.returncode == 0, recorder.output
+    # The record keeps run 0's sim's EnvSpecs as the run's (signed with its key, its seed),
+    # and run 1's apart on the foreign topic.
+    specs = raw_specs(out)
+    own, other = Signer(read_key_file(keys[0])), Signer(read_key_file(keys[1]))
+    for topic, signer, seed in ((f"{ns}/sim/spec", own, 0),
+                                (foreign_topic(f"{ns}/sim/spec"), other, 1)):
+        assert specs[topic], topic
+        assert all(signer.verify(ENV_SPEC_TYPE, m, SPEC_SIGNED) for m in specs[topic]), topic
+        assert {m.seed for m in specs[topic]} == {seed}, topic
+
+
+def raw_specs(path: Path) -> dict[str, list]:
+    """A record's EnvSpecs per topic, as rclpy deserialises their bytes."""
+    from espo_msgs.msg import EnvSpec
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    per_topic: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.topic.endswith("/sim/spec"):
+                per_topic.setdefault(channel.topic, []).append(
+                    deserialize_message(message.data, EnvSpec))
+    return per_topic
 
 def test_two_sims_of_one_key_in_one_namespace_are_refused(procs, tmp_path) -> None:
     """The key tells another run's sim, not two of this run's: both EnvSpecs carry its MAC,
