@@ -76,7 +76,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                      key_file=Path(args.key_file).resolve() if args.key_file else None,
                      connect_timeout=args.connect_timeout,
                      markers=(args.markers_env, args.markers_rate)
-                     if args.markers_env is not None else None)
+                     if args.markers_env is not None else None, restarts=args.restarts)
 
 
 def _size(n: int) -> str:
@@ -222,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="ROS mode: seconds to wait for a sim's answer before failing")
     train.add_argument("--connect-timeout", type=float, default=30.0,
                        help="ROS mode: seconds to wait at start for every sim's EnvSpec")
+    train.add_argument("--restarts", type=int, default=0, metavar="N",
+                       help="ROS mode: start a learner killed by a signal (kill -9, out of "
+                       "memory) again from the last checkpoint, up to N times (default 0)")
     train.add_argument("--no-record", action="store_true", help="do not write the MCAP record")
     train.add_argument("--markers-env", type=int, default=None, metavar="I",
                        help="ROS mode: env I's sim publishes its scene (visualization_msgs/"

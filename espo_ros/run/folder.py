@@ -251,7 +251,8 @@ def new_recording_path(run_dir: Path) -> Path:
 
 
 def print_run_summary(run_dir: Path, mcap: Path | None) -> None:
-    """The end of a run at a glance, from its progress.csv (both modes write one)."""
+    """The end of a run at a glance, from its progress.csv (both modes write one);
+    ``mcap`` names the record: one file, or the run folder (a bag of several)."""
     path = Path(run_dir) / "progress.csv"
     if not path.exists():
         return

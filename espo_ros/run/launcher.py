@@ -34,6 +34,7 @@ from espo_ros.contract import (
 )
 from espo_ros.envs.groups import describe_groups
 from espo_ros.protocol import write_key_file
+from espo_ros.record.bag import bag_files, bag_index
 from espo_ros.record.metadata import run_metadata
 from espo_ros.run.children import (
     STOP_TIMEOUT,
@@ -49,6 +50,7 @@ from espo_ros.run.folder import (
     new_log_path,
     new_recording_path,
     print_run_summary,
+    resolve_checkpoint,
     run_folder_for,
 )
 from espo_ros.run.node_commands import (
@@ -142,18 +144,20 @@ def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None =
                     recorder_stall_timeout: float = RECORDER_STALL_TIMEOUT,
                     remote_sims: list[str] | None = None, key_file: Path | None = None,
                     connect_timeout: float = 30.0,
-                    markers: tuple[int, float] | None = None) -> int:
+                    markers: tuple[int, float] | None = None, restarts: int = 0) -> int:
     """Starts sims, recorder and learner; with ``remote_sims``, only recorder and learner,
     against the sims already running in those namespaces (signed with ``key_file``, the
     key they were started with, if any), never starting or stopping them. ``markers``:
-    (global env, Hz of sim time) whose scene its sim publishes on sim/markers."""
+    (global env, Hz of sim time) whose scene its sim publishes on sim/markers. A learner
+    killed by a signal is started again from the last checkpoint up to ``restarts`` times,
+    each time with a new record part."""
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     lock = hold_run_folder(run_dir)  # before the domain, the key or any file of the run
     try:
         return _launch_training(cfg, run_dir, lock, resume, sim_nodes, record, step_timeout,
                                 recording_path, recorder_stall_timeout, remote_sims,
-                                key_file, connect_timeout, markers)
+                                key_file, connect_timeout, markers, restarts)
     finally:
         os.close(lock)
 
@@ -162,7 +166,8 @@ def _launch_training(cfg: TrainConfig, run_dir: Path, lock: int, resume: str | P
                      sim_nodes: int, record: bool, step_timeout: float,
                      recording_path: Path | None, recorder_stall_timeout: float,
                      remote_sims: list[str] | None, key_file: Path | None,
-                     connect_timeout: float, markers: tuple[int, float] | None) -> int:
+                     connect_timeout: float, markers: tuple[int, float] | None,
+                     restarts: int) -> int:
     env = ros_environment(local=not remote_sims)
     key_dir = None
     if remote_sims:  # their domain as it is (ROS's 0 unless set), busy by design: no lease
@@ -184,7 +189,7 @@ def _launch_training(cfg: TrainConfig, run_dir: Path, lock: int, resume: str | P
         with StopSignals() as signals:
             return _launch(cfg, run_dir, resume, layout, namespaces, record, step_timeout,
                            recording_path, recorder_stall_timeout, env, signals, key_file,
-                           connect_timeout, markers, lock)
+                           connect_timeout, markers, lock, restarts)
     finally:
         domain.release()
         if key_dir is not None:
@@ -196,7 +201,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             step_timeout: float, recording_path: Path | None, stall_timeout: float,
             env: dict[str, str], signals: StopSignals, key_file: Path | None = None,
             connect_timeout: float = 30.0,
-            markers: tuple[int, float] | None = None, lock: int | None = None) -> int:
+            markers: tuple[int, float] | None = None, lock: int | None = None,
+            restarts: int = 0) -> int:
     config_file = run_dir / "train_config.yaml"
     config_file.write_text(yaml.safe_dump(
         {k: v for k, v in cfg.to_dict().items() if k != "preset"}, sort_keys=False))
@@ -240,7 +246,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             print(f"espo: recording to {path}", flush=True)
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
             # recorder has subscribed to every run topic, and gives up after its timeout.
-        if signals.first is None:
+        restarted = 0
+        while signals.first is None:
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
                 wait_for_recorder=record, key_file=key_file,
@@ -251,8 +258,29 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
                 () if lock is None else (lock,))
             errors = LearnerErrors(learner.popen.stderr)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
+            if restarted >= restarts or not died_unasked(learner, signals):
+                break
+            restarted += 1
+            # From the last checkpoint, as --resume would; with none yet, from the start.
+            resume = run_dir if resolve_checkpoint(run_dir).exists() else resume
+            print(f"espo: {learner.name} {learner.ended()}; restarting it (restart "
+                  f"{restarted} of {restarts}) "
+                  + (f"from the checkpoint in {run_dir}" if resume == run_dir else
+                     "from the start: it had written no checkpoint"), flush=True)
+            if recorder is not None:  # the record's next part holds the new session
+                outcome = finish_record_part(recorder, path)
+                if outcome is not None:
+                    break
+                path = new_recording_path(run_dir)
+                heartbeat = Heartbeat(run_dir / "recorder.heartbeat", stall_timeout)
+                recorder = start("recorder_node", recorder_command(
+                    path, namespaces, run_dir / "run_metadata.json", heartbeat.path,
+                    key_file), new_log_path(run_dir, "recorder.log"))
+                print(f"espo: recording to {path}", flush=True)
         else:
             outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)
+        if restarted:
+            print(f"espo: learner restarts: {restarted} of {restarts}", flush=True)
     finally:
         if signals.first is not None:
             outcome.messages.insert(0, f"espo: {signals.first.name}: stopping the learner, "
@@ -265,6 +293,26 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         if heartbeat is not None:
             heartbeat.remove()
     return report(outcome, learner, recorder, path, run_dir, errors, progress.started())
+
+
+def died_unasked(learner: Child, signals: StopSignals) -> bool:
+    """Whether the learner was killed by a signal this launcher did not send (kill -9, the
+    OOM killer, a crash): a status it chose itself (an error, a stop) is never restarted."""
+    return (signals.first is None and learner.poll() is not None
+            and learner.popen.returncode < 0)
+
+
+def finish_record_part(recorder: Child, path: Path) -> Outcome | None:
+    """Ends a record part between two learner sessions: its recorder stops (the file is
+    finished) and its outcome line is printed; an Outcome if the part is not whole."""
+    late = stop([recorder])
+    intact, line = recording_outcome(path)
+    if late or recorder.status() != EXIT_OK or not intact:
+        return Outcome(EXIT_RECORD_FAILED, [
+            f"espo: {recorder.name} {recorder.ended()} finishing {path}"
+            f"{recorder.last_lines()}", line], record_broken=True)
+    print(line, flush=True)
+    return None
 
 
 def shut_down(learner: Child | None, sims: list[Child],
@@ -324,12 +372,15 @@ def train_ros(cfg: TrainConfig, out: str | Path | None = None,
               resume: str | Path | None = None, sim_nodes: int = 1, record: bool = True,
               step_timeout: float = 10.0, remote_sims: list[str] | None = None,
               key_file: Path | None = None, connect_timeout: float = 30.0,
-              markers: tuple[int, float] | None = None) -> int:
+              markers: tuple[int, float] | None = None, restarts: int = 0) -> int:
     run_dir = run_folder_for(cfg, out, resume)
     mcap = new_recording_path(run_dir) if record else None
     code = launch_training(cfg, run_dir=run_dir, resume=resume, sim_nodes=sim_nodes,
                            record=record, step_timeout=step_timeout, recording_path=mcap,
                            remote_sims=remote_sims, key_file=key_file,
-                           connect_timeout=connect_timeout, markers=markers)
-    print_run_summary(run_dir, mcap)
+                           connect_timeout=connect_timeout, markers=markers,
+                           restarts=restarts)
+    # After a restart the record goes on in the bag's next files: name the bag (the folder).
+    later = mcap is not None and any(bag_index(p) > bag_index(mcap) for p in bag_files(run_dir))
+    print_run_summary(run_dir, run_dir if later else mcap)
     return code

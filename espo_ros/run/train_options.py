@@ -101,6 +101,10 @@ def check_ros_options(args: argparse.Namespace, num_envs: int) -> None:
                           f"namespaces, at most num_envs ({num_envs})")
     if args.key_file:
         read_key_file(args.key_file)  # unreadable, open to others, short: one line now
+    if args.restarts < 0 or (args.restarts and args.inprocess):
+        raise ConfigError(f"--restarts {args.restarts} is invalid; expected a count >= 0 of "
+                          "learner restarts in ROS mode (--inprocess has no learner process "
+                          "of its own to restart)")
     if args.markers_env is not None and (args.inprocess or sims):
         raise ConfigError("--markers-env is for the sims espo train starts; --inprocess has "
                           "no sim node, and sims of --remote-sims take -p markers_env:=I")
