@@ -16,9 +16,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -29,7 +26,6 @@ from espo_ros.contract import (
     EXIT_OK,
     EXIT_RECORD_FAILED,
     EXIT_SIGNAL_BASE,
-    EXIT_SIM_TIMEOUT,
     EXIT_TERMINATED,
 )
 from espo_ros.envs.groups import describe_groups
@@ -64,8 +60,8 @@ from espo_ros.run.node_commands import (
 )
 from espo_ros.run.record_outcome import empty_record, recording_outcome
 from espo_ros.run.run_lock import LOCK_FD_ENV, hold_run_folder
+from espo_ros.run.watching import LearnerErrors, Outcome, died_unasked, finish_record_part, watch
 
-POLL_PERIOD = 0.1
 # A recorder beats every flush period (1 s); an fsync at a policy may take a few seconds on a
 # slow disk, so only a much longer silence counts as hung.
 RECORDER_STALL_TIMEOUT = 20.0
@@ -75,67 +71,6 @@ def sims_text(layout: list[tuple[int, int]], namespaces: list[str]) -> str:
     if layout:
         return f"{len(layout)} sim node(s)"
     return f"sim node(s) already running in {', '.join(namespaces)}"
-
-
-class LearnerErrors:
-    """The learner's stderr, passed on as it comes, except its one-line errors
-    (``learner_node: error: ...``), which `espo train` reports as its own error line."""
-
-    PREFIX = "learner_node: error: "
-
-    def __init__(self, stream) -> None:
-        self.lines: list[str] = []
-        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self.thread.start()
-
-    def _read(self, stream) -> None:
-        for line in stream:
-            if line.startswith(self.PREFIX):
-                self.lines.append(line[len(self.PREFIX):].rstrip("\n"))
-            else:
-                sys.stderr.write(line)
-                sys.stderr.flush()
-
-    def last(self) -> str | None:
-        self.thread.join(timeout=5.0)  # the learner has exited: its stderr is at its end
-        return self.lines[-1] if self.lines else None
-
-
-@dataclass
-class Outcome:
-    """Why the watch loop ended, the messages to print and the exit status."""
-
-    code: int
-    messages: list[str] = field(default_factory=list)
-    record_broken: bool = False
-
-
-def watch(learner: Child, sims: list[Child], recorder: Child | None,
-          heartbeat: Heartbeat | None, signals: StopSignals, progress: Progress) -> Outcome:
-    """Polls every child until the learner ends, a signal arrives or another child fails."""
-    while True:
-        if signals.first is not None:
-            return Outcome(EXIT_SIGNAL_BASE + signals.first)
-        if learner.poll() is not None:
-            return Outcome(learner.status())
-        for sim in sims:
-            if sim.poll() is not None:
-                when = "during training" if progress.started() else "during start-up"
-                return Outcome(EXIT_SIM_TIMEOUT, [
-                    f"espo: {sim.name} {sim.ended()} {when}{sim.last_lines()}"])
-        if recorder is not None:
-            if recorder.poll() is not None:
-                return Outcome(EXIT_RECORD_FAILED, [
-                    f"espo: {recorder.name} {recorder.ended()} while recording"
-                    f"{recorder.last_lines()}"], record_broken=True)
-            stale = heartbeat.stale_for() if heartbeat is not None else None
-            if stale is not None:
-                recorder.popen.kill()  # a hung recorder finishes nothing: no stop timeout
-                return Outcome(EXIT_RECORD_FAILED, [
-                    f"espo: {recorder.name} stopped making progress (no heartbeat for "
-                    f"{stale:.0f} s, limit {heartbeat.stall_timeout:g} s) and was killed"
-                    f"{recorder.last_lines()}"], record_broken=True)
-        time.sleep(POLL_PERIOD)
 
 
 def launch_training(cfg: TrainConfig, run_dir: Path, resume: str | Path | None = None,
@@ -293,26 +228,6 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         if heartbeat is not None:
             heartbeat.remove()
     return report(outcome, learner, recorder, path, run_dir, errors, progress.started())
-
-
-def died_unasked(learner: Child, signals: StopSignals) -> bool:
-    """Whether the learner was killed by a signal this launcher did not send (kill -9, the
-    OOM killer, a crash): a status it chose itself (an error, a stop) is never restarted."""
-    return (signals.first is None and learner.poll() is not None
-            and learner.popen.returncode < 0)
-
-
-def finish_record_part(recorder: Child, path: Path) -> Outcome | None:
-    """Ends a record part between two learner sessions: its recorder stops (the file is
-    finished) and its outcome line is printed; an Outcome if the part is not whole."""
-    late = stop([recorder])
-    intact, line = recording_outcome(path)
-    if late or recorder.status() != EXIT_OK or not intact:
-        return Outcome(EXIT_RECORD_FAILED, [
-            f"espo: {recorder.name} {recorder.ended()} finishing {path}"
-            f"{recorder.last_lines()}", line], record_broken=True)
-    print(line, flush=True)
-    return None
 
 
 def shut_down(learner: Child | None, sims: list[Child],
