@@ -225,3 +225,28 @@ def test_a_lost_reset_answer_is_asked_for_again_and_the_run_goes_on(sims, ros_no
     finally:
         env.links[0].reset_client = real
         env.close()
+
+
+def test_a_resume_refused_by_a_leased_sim_says_so_not_that_the_checkpoint_is_wrong(
+        procs, ros_node, tmp_path):
+    ns = "/lease_resume"
+    procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}", "-p", "num_envs:=2",
+           "-p", f"lease_timeout:={LEASE:g}", "-p", "publish_clock:=false"]
+          ).wait_for("ready", timeout=60)
+    run = tmp_path / "run"
+    args = [node_executable("learner_node"), "--ros-args", "-r", f"__ns:={ns}",
+            "-p", f"run_dir:={run}", "-p", "num_envs:=2", "-p", "steps_per_epoch:=200",
+            "-p", "critic_iters:=1", "-p", "step_timeout:=2.0"]
+    first = procs([*args, "-p", "epochs:=1"])
+    assert first.wait(timeout=180) == 0, first.output  # closed: its lease is released
+    holder = remote(ros_node, ns)
+    try:
+        holder.reset(0)  # another learner's live session, for the lease's 30 s
+        resumed = procs([*args, "-p", "epochs:=2", "-p", f"resume:={run}"])
+        assert resumed.wait(timeout=180) == 2, resumed.output
+    finally:
+        holder.close()
+    assert f"sim {ns} refused reset: leased to session {holder.session_id:016x}" in \
+        resumed.output, resumed.output
+    assert "does not fit this run's trainer" not in resumed.output
+    assert "Traceback" not in resumed.output

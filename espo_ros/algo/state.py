@@ -20,6 +20,7 @@ equal the checkpoint's; any other setting (``epochs``, ``checkpoint_every``,
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 from typing import Any
@@ -203,6 +204,15 @@ def load_state(trainer: Trainer, tensors: dict[str, torch.Tensor],
     Returns whether the envs continue exactly (their state was saved and they are in this
     process); otherwise they restart from a reset seeded by the epoch.
     """
+    load_weights(trainer, tensors, meta)
+    normalizer = normalizer_states(trainer)
+    trainer.reset_at_epoch()
+    return restore_envs(trainer, tensors, meta, normalizer)
+
+
+def load_weights(trainer: Trainer, tensors: dict[str, torch.Tensor],
+                 meta: dict[str, Any]) -> None:
+    """The networks, normalisers, optimisers, generators and counters of a checkpoint."""
     skeletons = meta.get("optimizers")
     if skeletons is None:
         raise CheckpointError("the checkpoint was written by an older espo without optimiser "
@@ -225,11 +235,19 @@ def load_state(trainer: Trainer, tensors: dict[str, torch.Tensor],
         elif isinstance(obj, torch.Tensor):
             with torch.no_grad():
                 obj.copy_(tensors[name].reshape(obj.shape))
-    # The seeded reset, then (where the envs were saved) everything it touched put back:
-    # envs, running episodes, the normaliser it updated, the last observation.
-    normalizer = {name: obj.state() for name, obj in trainer.stateful().items()
-                  if isinstance(obj, RunningNormalizer)}
-    trainer.resume_at({k: meta[k] for k in trainer.counters() if k in meta})
+    trainer.set_counters({k: meta[k] for k in trainer.counters() if k in meta})
+
+
+def normalizer_states(trainer: Trainer) -> dict[str, Any]:
+    return {name: obj.state() for name, obj in trainer.stateful().items()
+            if isinstance(obj, RunningNormalizer)}
+
+
+def restore_envs(trainer: Trainer, tensors: dict[str, torch.Tensor], meta: dict[str, Any],
+                 normalizer: dict[str, Any]) -> bool:
+    """After the seeded reset, where the envs were saved, everything it touched put back:
+    envs, running episodes, the normaliser it updated (``normalizer``: as loaded), the last
+    observation. Whether the envs continue exactly."""
     envs = {k[len("envs."):]: v.numpy() for k, v in tensors.items() if k.startswith("envs.")}
     if "obs_norm" not in tensors or not snapshot.restore(trainer.env, envs,
                                                          meta.get("envs") or {}):
@@ -271,8 +289,21 @@ def resume_trainer(trainer: Trainer, path: str | Path) -> bool:
     if "config" not in meta:
         raise CheckpointError(f"{path}: its metadata has no 'config'; expected a checkpoint "
                               "of `espo train` (checkpoint.safetensors of a run folder)")
+    with not_fitting(path):
+        load_weights(trainer, tensors, meta)
+    normalizer = normalizer_states(trainer)
+    # Outside the checks of the checkpoint: what the envs raise (a sim that refuses its
+    # reset, one that does not answer) is theirs to say, not the checkpoint's.
+    trainer.reset_at_epoch()
+    with not_fitting(path):
+        return restore_envs(trainer, tensors, meta, normalizer)
+
+
+@contextlib.contextmanager
+def not_fitting(path: str | Path):
+    """What a checkpoint that does not fit this trainer raises, as one CheckpointError."""
     try:
-        return load_state(trainer, tensors, meta)
+        yield
     except (KeyError, RuntimeError, TypeError, ValueError) as err:
         if isinstance(err, (CheckpointError, ConfigError)):
             raise

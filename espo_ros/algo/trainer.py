@@ -337,13 +337,15 @@ class Trainer:
                 "next_samples": self.sampler.next_samples,
                 "skipped_updates": self.skipped_updates}
 
-    def resume_at(self, counters: dict[str, int]) -> None:
-        """Continues from ``counters()`` of a saved run, envs from a fresh seeded reset."""
+    def set_counters(self, counters: dict[str, int]) -> None:
+        """Takes ``counters()`` of a saved run; ``reset_at_epoch`` then restarts the envs."""
         self.epoch = int(counters["epoch"])
         self.total_steps = int(counters["total_steps"])
         self.sampler.next_samples = int(counters["next_samples"])
         self.skipped_updates = int(counters.get("skipped_updates", 0))  # older checkpoints
-        # Seeded by the epoch, so resumed episodes differ from the first ones.
+
+    def reset_at_epoch(self) -> None:
+        """A fresh reset seeded by the epoch, so resumed episodes differ from the first ones."""
         self.reset_envs(self.cfg.seed + 7919 * self.epoch)
 
     def act_deterministic(self, obs: np.ndarray) -> np.ndarray:
