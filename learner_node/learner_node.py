@@ -39,8 +39,6 @@ from espo_ros.contract import (
     LEARNER_POLICY,
     LEARNER_RUN_INFO,
     LEARNER_STATS,
-    SIM_TRANSITIONS,
-    in_namespace,
 )
 from espo_ros.envs.groups import describe_groups
 from espo_ros.presets import DEFAULT_TASK, task_of_config_file
@@ -60,6 +58,7 @@ from espo_ros.run.folder import (
 )
 from espo_ros.run.hints import NODE_HINTS
 from espo_ros.run.run_lock import hold_run_folder
+from learner_node.run_start import RecorderTimeoutError, take_over_the_sims, wait_for_recorder
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
     from espo_ros.algo.trainer import Metrics, Trainer
@@ -230,60 +229,6 @@ class LearnerNode(Node):
             pass
 
 
-# rmw_dds_common's name for the node of an endpoint whose participant's node list is unknown.
-UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
-
-
-class RecorderTimeoutError(RuntimeError):
-    """wait_for_recorder gave up: the sims are there, the recorder is not."""
-
-
-def wait_for_recorder(node: LearnerNode, env: RemoteVectorEnv, timeout: float,
-                      settle: float = 1.0) -> None:
-    """Bounded wait until one node (the recorder) subscribes to every run topic and the
-    learner's publishers have matched it; then up to ``settle`` s more for any other
-    subscriber the graph shows (a second recorder) to match, without blocking on one that
-    never will (a reader of incompatible QoS)."""
-    ours = [node.stats_pub, node.policy_pub] + [link.command_pub for link in env.links]
-    theirs = [in_namespace(link.namespace, SIM_TRANSITIONS) for link in env.links]
-
-    def subscribers(topic: str) -> list:
-        return node.get_subscriptions_info_by_topic(topic)
-
-    def recorder_known() -> bool:
-        # A node subscribed to all run topics; a policy_node or `ros2 topic echo` on one
-        # topic is not a recorder, and neither is the learner (it reads the transitions).
-        # A reader whose node the graph does not know yet (its participant's node list comes
-        # after its endpoints) is nobody's: every such reader has the same placeholder name.
-        nodes = None
-        for topic in [pub.topic_name for pub in ours] + theirs:
-            here = {(info.node_namespace, info.node_name) for info in subscribers(topic)
-                    if info.node_name != UNKNOWN_NODE_NAME}
-            nodes = here if nodes is None else nodes & here
-        return bool(nodes)
-
-    def matched(at_least_known: bool) -> bool:
-        for pub in ours:
-            need = 2 if pub not in (node.stats_pub, node.policy_pub) else 1  # sim + recorder
-            if at_least_known:
-                need = max(need, len(subscribers(pub.topic_name)))
-            if pub.get_subscription_count() < need:
-                return False
-        return all(node.count_subscribers(topic) >= 2 for topic in theirs)
-
-    deadline = time.monotonic() + timeout
-    while not (recorder_known() and matched(False)):
-        if time.monotonic() > deadline:
-            raise RecorderTimeoutError(
-                f"no recorder subscribed to every run topic within {timeout:g} s "
-                "(wait_for_recorder is set): start a recorder_node for these sims, or set "
-                "wait_for_recorder:=false to train unrecorded")
-        time.sleep(0.05)
-    settled = time.monotonic() + settle
-    while not matched(True) and time.monotonic() < settled:
-        time.sleep(0.05)
-
-
 def learn(node: LearnerNode) -> int:
     signer = Signer.from_key_file(node.param("key_file") or None)
     env = RemoteVectorEnv(node, list(node.param("sim_namespaces")),
@@ -320,6 +265,7 @@ def _train_locked(node: LearnerNode, env: RemoteVectorEnv, cfg: TrainConfig, run
     log = node.get_logger()
     trainer = Trainer(cfg, env)
     folder = RunFolder(run_dir, cfg, resume=resume is not None)
+    take_over_the_sims(env, run_dir, resume is not None, log)
     log.info(f"training {cfg.algo} on {cfg.task} with {env.num_envs} envs from "
              f"{len(env.links)} sim node(s), {describe_groups(cfg.groups, env.num_envs)}; "
              f"run folder {run_dir}")

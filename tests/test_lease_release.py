@@ -227,6 +227,28 @@ def test_a_lost_reset_answer_is_asked_for_again_and_the_run_goes_on(sims, ros_no
         env.close()
 
 
+def test_a_resumed_learner_releases_the_session_of_a_killed_one(procs, ros_node, key):
+    """release_predecessor: the lease of a learner that never closed (killed) ends at once,
+    so the next learner's reset is not refused for the lease's 30 s."""
+    ns = "/lease_killed"
+    procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}", "-p", "num_envs:=2",
+           "-p", f"lease_timeout:={LEASE:g}", "-p", "publish_clock:=false",
+           "-p", f"key_file:={key}"]).wait_for("ready", timeout=60)
+    killed = remote(ros_node, ns, key)
+    killed.reset(0)
+    steps(killed, 2)  # then nothing more: it holds the lease as a killed learner would
+    killed.taker.close()
+    after = remote(ros_node, ns, key)
+    try:
+        assert after.release_predecessor(killed.session_id) == 1
+        started = time.monotonic()
+        after.reset(0)  # leased at once: refused until the lease lapsed, without the release
+        assert time.monotonic() - started < 3.0
+        steps(after, 2)
+    finally:
+        after.close()
+
+
 def test_a_resume_refused_by_a_leased_sim_says_so_not_that_the_checkpoint_is_wrong(
         procs, ros_node, tmp_path):
     ns = "/lease_resume"

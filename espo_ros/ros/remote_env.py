@@ -18,10 +18,10 @@ the executor: one thread hop, and the executor's Python wait-set rebuild, fewer 
 
 from __future__ import annotations
 
-import array
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -36,13 +36,13 @@ from espo_ros.envs.groups import local_groups, merge_steps
 from espo_ros.envs.vector_env import VectorStep
 from espo_ros.protocol import (
     LEASED,
-    RESET_REQUEST_SIGNED,
     RESET_RESPONSE_SIGNED,
     RateLimit,
     Signer,
     new_session_id,
 )
 from espo_ros.ros.convert import command_bytes, diagnostic_msg, msg_to_step
+from espo_ros.ros.leases import release, reset_request
 from espo_ros.ros.qos import DIAGNOSTICS_QOS
 from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's API too
     Deadline,
@@ -79,6 +79,7 @@ class RemoteVectorEnv:
         self.resent_resets = 0
         self.stranger_resets = 0  # reset answers of another run's sim in a shared namespace
         self.leased: set[str] = set()  # namespaces whose sim a reset leased to this session
+        self.on_leased: Callable[[], object] | None = None  # once every sim is leased
         self.report_limit = RateLimit(per_second=10)
         self.diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.cond = threading.Condition()
@@ -156,17 +157,23 @@ class RemoteVectorEnv:
                           if part.group == g] for g in range(len(self.groups))]
         self._sent: list[dict[int, int]] = [{} for _ in self.groups]  # link id -> index
 
-    def _reset_request(self, seed: int, link: SimLink | None = None) -> Reset.Request:
-        """A reset opening this session with ``link``'s groups; without a link, a release."""
-        sizes = array.array("I", [part.count for part in link.groups] if link else [])
-        request = Reset.Request(seed=int(seed), session_id=self.session_id,
-                                learner_id=self.learner_id, group_sizes=sizes,
-                                release=link is None)
-        request.mac = self.signer.sign(RESET_TYPE + "_Request", {
-            "session_id": self.session_id, "learner_id": self.learner_id,
-            "seed": int(seed), "group_sizes": sizes, "release": link is None},
-            RESET_REQUEST_SIGNED)["mac"]
-        return request
+    def _reset_call(self, link: SimLink, seed: int):
+        """A reset of ``link``'s sim opening this session, sent; its future."""
+        return link.reset_client.call_async(reset_request(
+            self.signer, self.learner_id, self.session_id, seed, link))
+
+    def release_predecessor(self, session: int, timeout: float = 2.0) -> int:
+        """Ends the lease of ``session``, this run folder's previous learner (a killed one:
+        the run folder's lock says it is gone), on every sim, so this learner's reset need
+        not wait out its lease_timeout. How many sims released it; never raising."""
+        deadline = time.monotonic() + timeout
+        for link in self.links:  # just connected: the reset service may be unmatched yet
+            link.reset_client.wait_for_service(
+                timeout_sec=max(0.0, deadline - time.monotonic()))
+        answers = release(self.signer, self.learner_id, self.links, session,
+                          max(0.1, deadline - time.monotonic()))
+        return sum(result is not None and result.success and signed
+                   for result, signed in answers.values())
 
     def _checked_reset(self, link: SimLink, result: Reset.Response) -> Reset.Response:
         if not self.signer.verify(RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED):
@@ -195,7 +202,7 @@ class RemoteVectorEnv:
             if not link.reset_client.wait_for_service(timeout_sec=self.step_timeout):
                 raise SimTimeoutError(f"reset service {link.reset_client.srv_name} not available "
                                       f"within {self.step_timeout:g} s")
-        calls = {id(link): link.reset_client.call_async(self._reset_request(seed, link))
+        calls = {id(link): self._reset_call(link, seed)
                  for link in self.links}
         for link, sl in zip(self.links, self._slices):
             while True:
@@ -209,8 +216,7 @@ class RemoteVectorEnv:
                         # An answer sent before the sim matched our reply reader is lost
                         # (a loaded machine); a repeated reset gives the same state.
                         link.reset_client.remove_pending_request(future)
-                        future = calls[id(link)] = link.reset_client.call_async(
-                            self._reset_request(seed, link))
+                        future = calls[id(link)] = self._reset_call(link, seed)
                         sent = time.monotonic()
                         self.resent_resets += 1
                     time.sleep(0.001)
@@ -220,15 +226,14 @@ class RemoteVectorEnv:
                     # Another run's sim shares the reset service and answered first (it
                     # refuses an unknown key): ask again until our own sim's answer comes.
                     self.stranger_resets += 1
-                    calls[id(link)] = link.reset_client.call_async(
-                        self._reset_request(seed, link))
+                    calls[id(link)] = self._reset_call(link, seed)
                     continue
                 if (result.success or not result.message.startswith(LEASED)
                         or deadline.left() < 0.5):
                     break
                 check_alone(self.node, link)  # leased to a run that shares this namespace?
                 time.sleep(0.5)
-                calls[id(link)] = link.reset_client.call_async(self._reset_request(seed, link))
+                calls[id(link)] = self._reset_call(link, seed)
             result = self._checked_reset(link, result)
             self.leased.add(link.namespace)
             link.restart(int(result.next_step_index))
@@ -237,6 +242,8 @@ class RemoteVectorEnv:
                 link.used.clear()
             obs[sl] = np.frombuffer(result.observations, dtype=np.float64).reshape(
                 -1, self.obs_dim)
+        if self.on_leased is not None:
+            self.on_leased()
         return obs
 
     def reject(self, link: SimLink, step_index: int, problem: tuple[str, str]) -> None:
@@ -358,24 +365,12 @@ class RemoteVectorEnv:
             self.taker.close()
 
     def _release(self, timeout: float) -> None:
-        calls = {link.namespace: link.reset_client.call_async(self._reset_request(0))
-                 for link in self.links
-                 if link.namespace in self.leased and link.reset_client.service_is_ready()}
+        leased = [link for link in self.links if link.namespace in self.leased]
         self.leased.clear()  # released or not, this session is over
-        deadline = time.monotonic() + timeout
-        while (not all(f.done() for f in calls.values())
-               and time.monotonic() < deadline):
-            time.sleep(0.005)
-        for link in self.links:
-            future = calls.get(link.namespace)
-            if future is None:
-                continue
-            if not future.done():
-                link.reset_client.remove_pending_request(future)
-                continue
-            result = future.result()
-            signed = self.signer.verify(RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED)
-            if not (signed and result.success):
+        for ns, (result, signed) in release(self.signer, self.learner_id, leased, self.session_id,
+                                                timeout).items():
+            if result is not None and not (signed and result.success):
                 why = result.message if signed else "its answer is not signed with this key"
-                self.node.get_logger().warn(f"sim {link.namespace} did not release session "
+                self.node.get_logger().warn(f"sim {ns} did not release session "
                                             f"{self.session_id:016x}: {why}")
+
