@@ -138,15 +138,26 @@ def raw_specs(path: Path) -> dict[str, list]:
                     deserialize_message(message.data, EnvSpec))
     return per_topic
 
-def test_two_sims_of_one_key_in_one_namespace_are_refused(procs, tmp_path) -> None:
-    """The key tells another run's sim, not two of this run's: both EnvSpecs carry its MAC,
-    so which sim a reset leases is still a race, and the learner refuses saying why."""
+def test_two_sims_of_one_key_in_one_namespace_are_refused_or_agree(
+        procs, ros_node, reference, tmp_path) -> None:
+    """The key tells another run's sim, not two of this run's: both EnvSpecs carry its MAC.
+    A learner that sees both publish sim/spec refuses, saying why; one whose graph shows the
+    second only after its settle second leases both, and they answer its seeded resets
+    alike, so it trains as the in-process run does. Which depends on discovery timing."""
     ns = "/t_onekey"
     key = write_key_file(tmp_path / "run.key")
     for k in (0, 1):
         sim(procs, ns, key, "-p", f"seed:={k}").wait_for("ready", timeout=60)
+    deadline = time.monotonic() + 30  # both sims on the graph, as a user would see them
+    while ros_node.count_publishers(f"{ns}/sim/spec") < 2:
+        assert time.monotonic() < deadline, "the second sim was never discovered"
+        time.sleep(0.1)
     run = learner(procs, ns, tmp_path / "run", key)
-    assert run.wait(timeout=120) == 2, run.output
-    assert f"2 sim nodes in {ns} (" in run.output
-    assert "the run key tells another run's sim by an EnvSpec without its MAC" in run.output
+    code = run.wait(timeout=120)
     assert "Traceback" not in run.output
+    if code == 0:
+        assert rows(tmp_path / "run" / "progress.csv") == reference
+    else:
+        assert code == 2, run.output
+        assert f"2 sim nodes in {ns} (" in run.output
+        assert "the run key tells another run's sim by an EnvSpec without its MAC" in run.output

@@ -51,7 +51,12 @@ from espo_ros.ros.sim_link import (  # noqa: F401 - the errors are this module's
     SimMismatchError,
     SimTimeoutError,
 )
-from espo_ros.ros.sim_specs import check_alone, check_fit, strangers_told_apart
+from espo_ros.ros.sim_specs import (
+    check_alone,
+    check_fit,
+    spec_publishers,
+    strangers_told_apart,
+)
 from espo_ros.ros.taker import SubscriptionTaker
 
 # A reset answer not back within this is taken as lost and asked for again.
@@ -221,8 +226,9 @@ class RemoteVectorEnv:
                         self.resent_resets += 1
                     time.sleep(0.001)
                 result = future.result()
-                if (link.foreign_specs and deadline.left() > 0.5 and not self.signer.verify(
-                        RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED)):
+                if (deadline.left() > 0.5 and self.signer.enabled and not self.signer.verify(
+                        RESET_TYPE + "_Response", result, RESET_RESPONSE_SIGNED)
+                        and (link.foreign_specs or len(spec_publishers(self.node, link)) > 1)):
                     # Another run's sim shares the reset service and answered first (it
                     # refuses an unknown key): ask again until our own sim's answer comes.
                     self.stranger_resets += 1
