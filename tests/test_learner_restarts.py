@@ -13,12 +13,15 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+from conftest import node_executable
 from test_hostile_peers import rows
 from test_launcher_faults import child_pid
 
+from espo_ros.protocol import write_key_file
 from espo_ros.record.reader import require_complete
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -41,10 +44,12 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
         learner = child_pid(run.popen.pid, "learner_node")
         run.wait_for(f"epoch    {k}/{EPOCHS}", timeout=180)
         os.kill(learner, signal.SIGKILL)
-        run.wait_for(f"restarting it (restart {k // 2} of 2) from the checkpoint", timeout=60)
+        run.wait_for(f"restarting the learner (restart {k // 2} of 2) from the checkpoint",
+                     timeout=60)
     assert run.wait(timeout=300) == 0, run.output
     assert run.output.count("espo: learner_node was killed by SIGKILL (status 137)") == 2
-    assert "espo: learner restarts: 2 of 2" in run.output
+    assert "espo: restarts: 2 of 2 (0 sim(s) lost and started again, 2 learner(s) lost)" \
+        in run.output
     assert "Traceback" not in run.output
     # Each learner session has its own finished record file; the summary names the bag.
     for part in range(3):
@@ -55,9 +60,65 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
     resumed = [int(k) for k in RESUMED.findall(run.output)]
     assert len(resumed) == 2 and resumed[0] in (1, 2) and resumed[1] in (3, 4), run.output
 
-    # By hand: stopped with Ctrl-C after the same updates, resumed with --resume.
-    ref = tmp_path / "by_hand"
-    for k, extra in zip([*resumed, None], ([], ["--resume", str(ref)], ["--resume", str(ref)])):
+    assert rows(tmp_path / "run" / "progress.csv") == by_hand(procs, tmp_path / "ref", resumed)
+
+
+def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
+        procs, launcher_picks_the_domain, tmp_path) -> None:
+    """The launcher stops the learner (it checkpoints its last finished update), starts the
+    sim again with its parameters and the learner from that checkpoint."""
+    run = espo_train(procs, tmp_path / "run", "--restarts", "2")
+    for k in (2, 4):
+        run.wait_for(f"epoch    {k}/{EPOCHS}", timeout=180)
+        os.kill(child_pid(run.popen.pid, "sim_node"), signal.SIGKILL)
+        run.wait_for(f"restarting the learner (restart {k // 2} of 2) from the checkpoint",
+                     timeout=60)
+    assert run.wait(timeout=300) == 0, run.output
+    assert run.output.count("espo: sim_node /espo was killed by SIGKILL (status 137) during "
+                            "training") == 2
+    assert "espo: restarts: 2 of 2 (2 sim(s) lost and started again, 0 learner(s) lost)" \
+        in run.output
+    assert "Traceback" not in run.output
+    for part in range(3):
+        require_complete(tmp_path / "run" / f"run_{part}.mcap")
+    assert (tmp_path / "run" / "sim0-3.log").exists()  # the third sim process's own log
+    # A stopped learner checkpoints its last finished update: no update is redone.
+    resumed = [int(k) for k in RESUMED.findall(run.output)]
+    assert resumed == [2, 4], run.output
+    assert rows(tmp_path / "run" / "progress.csv") == by_hand(procs, tmp_path / "ref", resumed)
+
+
+def test_a_learner_that_lost_its_remote_sim_is_started_again_and_it_rejoins(
+        procs, tmp_path) -> None:
+    """--remote-sims: a sim paused longer than the step timeout and its lease makes the
+    learner end with status 3; the new learner finds the sim once it goes on."""
+    ns = "/t_rejoin"
+    key = write_key_file(tmp_path / "run.key")
+    sim = procs([node_executable("sim_node"), "--ros-args", "-r", f"__ns:={ns}",
+                 "-p", "num_envs:=2", "-p", f"key_file:={key}"])
+    sim.wait_for("ready", timeout=60)
+    run = espo_train(procs, tmp_path / "run", "--remote-sims", ns, "--key-file", str(key),
+                     "--step-timeout", "3", "--restarts", "1")
+    run.wait_for(f"epoch    2/{EPOCHS}", timeout=180)
+    sim.popen.send_signal(signal.SIGSTOP)
+    try:
+        run.wait_for("espo: learner_node lost its sims: sim node(s) stopped answering",
+                     timeout=60)
+        time.sleep(11)  # past the sim's lease of the lost session (lease_timeout 10 s)
+    finally:
+        sim.popen.send_signal(signal.SIGCONT)
+    assert run.wait(timeout=300) == 0, run.output
+    assert "restarting the learner (restart 1 of 1) from the checkpoint" in run.output
+    assert "espo: restarts: 1 of 1 (0 sim(s) lost and started again, 1 learner(s) lost)" \
+        in run.output
+    assert RESUMED.findall(run.output) == ["2"], run.output
+    assert len(rows(tmp_path / "run" / "progress.csv")) == EPOCHS
+
+
+def by_hand(procs, ref: Path, stops: list[int]) -> list[dict[str, str]]:
+    """The progress rows of a run stopped with Ctrl-C after each update of ``stops`` and
+    resumed with --resume, to the end."""
+    for k, extra in zip([*stops, None], [[], *(["--resume", str(ref)] for _ in stops)]):
         part = espo_train(procs, ref, *extra)
         if k is None:
             assert part.wait(timeout=300) == 0, part.output
@@ -66,7 +127,7 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
         part.popen.send_signal(signal.SIGINT)
         assert part.wait(timeout=120) == 130, part.output
         assert f"checkpoint of update {k} in" in part.output, part.output
-    assert rows(tmp_path / "run" / "progress.csv") == rows(ref / "progress.csv")
+    return rows(ref / "progress.csv")
 
 
 @pytest.mark.parametrize("extra", [["--restarts", "-1"], ["--restarts", "1", "--inprocess"]])

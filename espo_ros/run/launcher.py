@@ -60,7 +60,13 @@ from espo_ros.run.node_commands import (
 )
 from espo_ros.run.record_outcome import empty_record, recording_outcome
 from espo_ros.run.run_lock import LOCK_FD_ENV, hold_run_folder
-from espo_ros.run.watching import LearnerErrors, Outcome, died_unasked, finish_record_part, watch
+from espo_ros.run.watching import (
+    LearnerErrors,
+    Outcome,
+    finish_record_part,
+    restart_reason,
+    watch,
+)
 
 # A recorder beats every flush period (1 s); an fsync at a policy may take a few seconds on a
 # slow disk, so only a much longer silence counts as hung.
@@ -164,12 +170,16 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
                                  subprocess.PIPE, text=True, pass_fds=pass_fds)
         return Child(name, popen, log_path)
 
+    def start_sim(k: int) -> Child:
+        (n, offset), ns = layout[k], namespaces[k]
+        return start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0, key_file,
+                                                   markers),
+                     new_log_path(run_dir, f"sim{k}.log"))
+
     outcome = Outcome(EXIT_OK)
     try:
-        for k, ((n, offset), ns) in enumerate(zip(layout, namespaces)):
-            sims.append(start(f"sim_node {ns}", sim_command(cfg, ns, n, offset, k == 0,
-                                                            key_file, markers),
-                              new_log_path(run_dir, f"sim{k}.log")))
+        for k in range(len(layout)):
+            sims.append(start_sim(k))
         if record:
             path = Path(recording_path or new_recording_path(run_dir)).resolve()
             meta_file = run_dir / "run_metadata.json"
@@ -181,7 +191,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             print(f"espo: recording to {path}", flush=True)
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
             # recorder has subscribed to every run topic, and gives up after its timeout.
-        restarted = 0
+        restarted = sims_lost = 0
         while signals.first is None:
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
@@ -193,13 +203,20 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
                 () if lock is None else (lock,))
             errors = LearnerErrors(learner.popen.stderr)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
-            if restarted >= restarts or not died_unasked(learner, signals):
+            reason = restart_reason(outcome, learner, signals, errors)
+            if restarted >= restarts or reason is None:
                 break
             restarted += 1
+            sims_lost += outcome.lost_sim is not None
+            for line in reason:
+                print(line, file=sys.stderr, flush=True)
+            if outcome.lost_sim is not None:
+                stop([learner])  # stopped, it checkpoints its last finished update
+                sims[outcome.lost_sim] = start_sim(outcome.lost_sim)
+            outcome = Outcome(EXIT_OK)
             # From the last checkpoint, as --resume would; with none yet, from the start.
             resume = run_dir if resolve_checkpoint(run_dir).exists() else resume
-            print(f"espo: {learner.name} {learner.ended()}; restarting it (restart "
-                  f"{restarted} of {restarts}) "
+            print(f"espo: restarting the learner (restart {restarted} of {restarts}) "
                   + (f"from the checkpoint in {run_dir}" if resume == run_dir else
                      "from the start: it had written no checkpoint"), flush=True)
             if recorder is not None:  # the record's next part holds the new session
@@ -215,7 +232,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         else:
             outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)
         if restarted:
-            print(f"espo: learner restarts: {restarted} of {restarts}", flush=True)
+            print(f"espo: restarts: {restarted} of {restarts} ({sims_lost} sim(s) lost and "
+                  f"started again, {restarted - sims_lost} learner(s) lost)", flush=True)
     finally:
         if signals.first is not None:
             outcome.messages.insert(0, f"espo: {signals.first.name}: stopping the learner, "

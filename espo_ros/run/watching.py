@@ -56,6 +56,8 @@ class Outcome:
     code: int
     messages: list[str] = field(default_factory=list)
     record_broken: bool = False
+    lost_sim: int | None = None
+    """The index of the sim whose exit ended the watch."""
 
 
 def watch(learner: Child, sims: list[Child], recorder: Child | None,
@@ -70,7 +72,8 @@ def watch(learner: Child, sims: list[Child], recorder: Child | None,
             if sim.poll() is not None:
                 when = "during training" if progress.started() else "during start-up"
                 return Outcome(EXIT_SIM_TIMEOUT, [
-                    f"espo: {sim.name} {sim.ended()} {when}{sim.last_lines()}"])
+                    f"espo: {sim.name} {sim.ended()} {when}{sim.last_lines()}"],
+                    lost_sim=sims.index(sim))
         if recorder is not None:
             if recorder.poll() is not None:
                 return Outcome(EXIT_RECORD_FAILED, [
@@ -86,11 +89,23 @@ def watch(learner: Child, sims: list[Child], recorder: Child | None,
         time.sleep(POLL_PERIOD)
 
 
-def died_unasked(learner: Child, signals: StopSignals) -> bool:
-    """Whether the learner was killed by a signal this launcher did not send (kill -9, the
-    OOM killer, a crash): a status it chose itself (an error, a stop) is never restarted."""
-    return (signals.first is None and learner.poll() is not None
-            and learner.popen.returncode < 0)
+def restart_reason(outcome: Outcome, learner: Child, signals: StopSignals,
+                   errors: LearnerErrors) -> list[str] | None:
+    """The lines that say what a restart mends: a sim of this launcher that died, a
+    learner killed by a signal this launcher did not send (kill -9, the OOM killer, a
+    crash), or a learner that lost its sims (status 3: stopped answering, unreachable).
+    None for any other end: a stop asked for, or a status the learner chose (an error)."""
+    if signals.first is not None:
+        return None
+    if outcome.lost_sim is not None:
+        return outcome.messages
+    if learner.poll() is None:
+        return None
+    if learner.popen.returncode < 0:
+        return [f"espo: {learner.name} {learner.ended()}"]
+    if learner.status() == EXIT_SIM_TIMEOUT:
+        return [f"espo: {learner.name} lost its sims: {errors.last() or learner.ended()}"]
+    return None
 
 
 def finish_record_part(recorder: Child, path: Path) -> Outcome | None:
