@@ -62,8 +62,9 @@ from espo_ros.ros.taker import SubscriptionTaker
 # A reset answer not back within this is taken as lost and asked for again.
 RESET_RESEND_S = 1.0
 # With a run key: how long after the settle second a second sim in a namespace may take to
-# send its EnvSpec, which tells it apart as another run's.
-STRANGER_SPEC_WAIT_S = 5.0
+# send its EnvSpec, which tells it apart as another run's: on a loaded machine a latched
+# sample can lag its publisher's discovery by seconds.
+STRANGER_SPEC_WAIT_S = 15.0
 
 
 class RemoteVectorEnv:
