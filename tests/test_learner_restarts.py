@@ -78,6 +78,7 @@ def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
                             "training") == 2
     assert "espo: restarts: 2 of 2 (2 sim(s) lost and started again, 0 learner(s) lost)" \
         in run.output
+    assert "continue it with" not in run.output  # the launcher does, not the user
     assert "Traceback" not in run.output
     for part in range(3):
         require_complete(tmp_path / "run" / f"run_{part}.mcap")

@@ -211,6 +211,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             for line in reason:
                 print(line, file=sys.stderr, flush=True)
             if outcome.lost_sim is not None:
+                errors.restarting = True
                 stop([learner])  # stopped, it checkpoints its last finished update
                 sims[outcome.lost_sim] = start_sim(outcome.lost_sim)
             outcome = Outcome(EXIT_OK)

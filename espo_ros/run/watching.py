@@ -30,9 +30,13 @@ class LearnerErrors:
     (``learner_node: error: ...``), which `espo train` reports as its own error line."""
 
     PREFIX = "learner_node: error: "
+    RESUME_HINT = "; continue it with "
 
     def __init__(self, stream) -> None:
         self.lines: list[str] = []
+        # Set when the launcher stops the learner to restart it: its stop line's advice to
+        # resume by hand would be wrong, the launcher resumes it.
+        self.restarting = False
         self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
         self.thread.start()
 
@@ -40,9 +44,11 @@ class LearnerErrors:
         for line in stream:
             if line.startswith(self.PREFIX):
                 self.lines.append(line[len(self.PREFIX):].rstrip("\n"))
-            else:
-                sys.stderr.write(line)
-                sys.stderr.flush()
+                continue
+            if self.restarting and self.RESUME_HINT in line:
+                line = line[:line.index(self.RESUME_HINT)] + "\n"
+            sys.stderr.write(line)
+            sys.stderr.flush()
 
     def last(self) -> str | None:
         self.thread.join(timeout=5.0)  # the learner has exited: its stderr is at its end
