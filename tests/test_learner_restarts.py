@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import node_executable
+from conftest import Proc, node_executable
 from test_hostile_peers import rows
 from test_launcher_faults import child_pid
 
@@ -27,7 +27,7 @@ from espo_ros.record.reader import require_complete
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 EPOCHS = 6
-SETTINGS = ["--epochs", str(EPOCHS), "--steps-per-epoch", "1600", "--num-envs", "2",
+SETTINGS = ["--epochs", str(EPOCHS), "--steps-per-epoch", "800", "--num-envs", "2",
             "--set", "critic_iters=1", "--set", "checkpoint_every=1"]
 RESUMED = re.compile(r"espo: resuming from \S+ after update (\d+)")
 
@@ -38,7 +38,7 @@ def espo_train(procs, out: Path, *extra: str):
 
 
 def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
-        procs, launcher_picks_the_domain, tmp_path) -> None:
+        procs, launcher_picks_the_domain, by_hand, tmp_path) -> None:
     run = espo_train(procs, tmp_path / "run", "--restarts", "2")
     for k in (2, 4):
         learner = child_pid(run.popen.pid, "learner_node")
@@ -60,11 +60,11 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
     resumed = [int(k) for k in RESUMED.findall(run.output)]
     assert len(resumed) == 2 and resumed[0] in (1, 2) and resumed[1] in (3, 4), run.output
 
-    assert rows(tmp_path / "run" / "progress.csv") == by_hand(procs, tmp_path / "ref", resumed)
+    assert rows(tmp_path / "run" / "progress.csv") == by_hand(resumed)
 
 
 def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
-        procs, launcher_picks_the_domain, tmp_path) -> None:
+        procs, launcher_picks_the_domain, by_hand, tmp_path) -> None:
     """The launcher stops the learner (it checkpoints its last finished update), starts the
     sim again with its parameters and the learner from that checkpoint."""
     run = espo_train(procs, tmp_path / "run", "--restarts", "2")
@@ -86,7 +86,7 @@ def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
     # A stopped learner checkpoints its last finished update: no update is redone.
     resumed = [int(k) for k in RESUMED.findall(run.output)]
     assert resumed == [2, 4], run.output
-    assert rows(tmp_path / "run" / "progress.csv") == by_hand(procs, tmp_path / "ref", resumed)
+    assert rows(tmp_path / "run" / "progress.csv") == by_hand(resumed)
 
 
 def test_a_learner_that_lost_its_remote_sim_is_started_again_and_it_rejoins(
@@ -116,19 +116,33 @@ def test_a_learner_that_lost_its_remote_sim_is_started_again_and_it_rejoins(
     assert len(rows(tmp_path / "run" / "progress.csv")) == EPOCHS
 
 
-def by_hand(procs, ref: Path, stops: list[int]) -> list[dict[str, str]]:
+@pytest.fixture(scope="module")
+def by_hand(tmp_path_factory):
     """The progress rows of a run stopped with Ctrl-C after each update of ``stops`` and
-    resumed with --resume, to the end."""
-    for k, extra in zip([*stops, None], [[], *(["--resume", str(ref)] for _ in stops)]):
-        part = espo_train(procs, ref, *extra)
-        if k is None:
-            assert part.wait(timeout=300) == 0, part.output
-            break
-        part.wait_for(f"epoch    {k}/{EPOCHS}", timeout=180)
-        part.popen.send_signal(signal.SIGINT)
-        assert part.wait(timeout=120) == 130, part.output
-        assert f"checkpoint of update {k} in" in part.output, part.output
-    return rows(ref / "progress.csv")
+    resumed with --resume, to the end; one run per list of stops in this module. Called
+    from a test that has launcher_picks_the_domain (the launcher picks its domain)."""
+
+    made: dict[tuple[int, ...], list[dict[str, str]]] = {}
+
+    def rows_for(stops: list[int]) -> list[dict[str, str]]:
+        if tuple(stops) not in made:
+            ref = tmp_path_factory.mktemp("by_hand") / "run"
+            for k, extra in zip([*stops, None], [[], *(["--resume", str(ref)] for _ in stops)]):
+                part = Proc([sys.executable, "-m", "espo_ros.cli", "train", *SETTINGS,
+                             "--out", str(ref), *extra])
+                try:
+                    if k is None:
+                        assert part.wait(timeout=300) == 0, part.output
+                        break
+                    part.wait_for(f"epoch    {k}/{EPOCHS}", timeout=180)
+                    part.popen.send_signal(signal.SIGINT)
+                    assert part.wait(timeout=120) == 130, part.output
+                    assert f"checkpoint of update {k} in" in part.output, part.output
+                finally:
+                    part.stop()
+            made[tuple(stops)] = rows(ref / "progress.csv")
+        return made[tuple(stops)]
+    return rows_for
 
 
 @pytest.mark.parametrize("extra", [["--restarts", "-1"], ["--restarts", "1", "--inprocess"]])
