@@ -28,7 +28,7 @@ from espo_ros.preset_sources import presets_text
 from espo_ros.record.bag import bag_files, resolve_record
 from espo_ros.record.reader import check_input_file, inspect
 from espo_ros.record.recover import recover
-from espo_ros.record.report_data import load_run, summary
+from espo_ros.record.report_data import load_run, restarts_of, summary
 from espo_ros.run.folder import CheckpointWriteError
 from espo_ros.run.signals import Terminated, release_stop_signals
 from espo_ros.run.train_options import (
@@ -118,7 +118,8 @@ def cmd_info(args: argparse.Namespace) -> int:
               f"come from a scan. Fix it with: espo recover {path} -o FIXED.mcap")
         return EXIT_RECORD_INCOMPLETE
     try:
-        s = summary(load_run(path))
+        run = load_run(path)
+        s = summary(run)
     except ValueError as err:
         print(f"\nRun: no training summary ({err})")
         return 0
@@ -130,6 +131,8 @@ def cmd_info(args: argparse.Namespace) -> int:
           f"modes {s['mode_counts']}")
     print(f"Final EpRet:       {s['final_ep_ret']:.2f}")
     print(f"Final EpCost:      {s['final_ep_cost']:.2f} ({ok} the limit {s['cost_limit']:g})")
+    for line in restarts_of(run):  # a restarted learner's session: why it began
+        print(f"Restarted:         {line}")
     return 0
 
 

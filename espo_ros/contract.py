@@ -176,6 +176,11 @@ EXIT_IDLE = 4
 """sim_node: no command within idle_timeout."""
 EXIT_RECORD_FAILED = 5
 """The record is broken or lost messages: the recorder died, hung or could not write."""
+RESTART_ENV = "ESPO_RESTART"
+"""Set by `espo train --restarts` for a learner it starts again: "K of N: why"."""
+RESTART_STATUS = ": restart"
+"""How the /diagnostics status a restarted learner publishes at its start is named ends
+(``<learner>: restart``): the record of each restarted session says why it began."""
 EXIT_NO_RECORDER = 6
 """learner_node (wait_for_recorder): no recorder subscribed within connect_timeout."""
 EXIT_CHECKPOINT_FAILED = 7

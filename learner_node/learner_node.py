@@ -58,7 +58,12 @@ from espo_ros.run.folder import (
 )
 from espo_ros.run.hints import NODE_HINTS
 from espo_ros.run.run_lock import hold_run_folder
-from learner_node.run_start import RecorderTimeoutError, take_over_the_sims, wait_for_recorder
+from learner_node.run_start import (
+    RecorderTimeoutError,
+    announce_restart,
+    take_over_the_sims,
+    wait_for_recorder,
+)
 
 if TYPE_CHECKING:  # torch: imported once the parameters and the sims are checked (train_with)
     from espo_ros.algo.trainer import Metrics, Trainer
@@ -239,6 +244,7 @@ def learn(node: LearnerNode) -> int:
         node.publish_run_info(cfg, env.session_id, signer)
         if node.param("wait_for_recorder"):
             wait_for_recorder(node, env, node.connect_timeout)
+        announce_restart(node, env)
         return train_with(node, env, cfg)
     finally:
         env.close()

@@ -6,10 +6,14 @@ Split from learner_node.py, which declares the node's parameters and runs the tr
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
-from espo_ros.contract import SIM_TRANSITIONS, in_namespace
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from espo_ros.contract import RESTART_ENV, RESTART_STATUS, SIM_TRANSITIONS, in_namespace
+from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.remote_env import RemoteVectorEnv
 
 # rmw_dds_common's name for the node of an endpoint whose participant's node list is unknown.
@@ -91,3 +95,16 @@ def take_over_the_sims(env: RemoteVectorEnv, run_dir: Path, resuming: bool, log)
         tmp.replace(path)
 
     env.on_leased = write_session
+
+
+def announce_restart(node, env: RemoteVectorEnv) -> None:
+    """A learner `espo train --restarts` started again says why on /diagnostics (a warning,
+    ``<learner>: restart``) before its first step, so its record says it too."""
+    why = os.environ.get(RESTART_ENV)
+    if not why:
+        return
+    count, _, reason = why.partition(": ")
+    env.diag_pub.publish(diagnostic_msg(
+        f"{env.learner_id}{RESTART_STATUS}", env.learner_id, reason,
+        {"restart": count, "session": f"{env.session_id:016x}"},
+        node.get_clock().now().to_msg(), level=DiagnosticStatus.WARN))

@@ -32,6 +32,13 @@ SETTINGS = ["--epochs", str(EPOCHS), "--steps-per-epoch", "800", "--num-envs", "
 RESUMED = re.compile(r"espo: resuming from \S+ after update (\d+)")
 
 
+def espo_info(path: Path) -> str:
+    done = subprocess.run([sys.executable, "-m", "espo_ros.cli", "info", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout
+
+
 def espo_train(procs, out: Path, *extra: str):
     return procs([sys.executable, "-m", "espo_ros.cli", "train", *SETTINGS, "--out", str(out),
                   *extra])
@@ -55,6 +62,8 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
     for part in range(3):
         require_complete(tmp_path / "run" / f"run_{part}.mcap")
     assert f"record {tmp_path / 'run'}\n" in run.output + "\n"
+    assert "Restarted:         restart 2 of 2: learner_node was killed by SIGKILL (status " \
+        "137)" in espo_info(tmp_path / "run" / "run_2.mcap")
     # Resumed after update 2 and 4, or one earlier where the kill came before that
     # update's checkpoint was written (it follows the progress line).
     resumed = [int(k) for k in RESUMED.findall(run.output)]
@@ -79,6 +88,13 @@ def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
     assert "espo: restarts: 2 of 2 (2 sim(s) lost and started again, 0 learner(s) lost)" \
         in run.output
     assert "continue it with" not in run.output  # the launcher does, not the user
+    # Each restarted session's record says why it began (espo info reads /diagnostics).
+    for part, why in ((0, None), (1, "restart 1 of 2"), (2, "restart 2 of 2")):
+        info = espo_info(tmp_path / "run" / f"run_{part}.mcap")
+        restarted = [ln for ln in info.splitlines() if ln.startswith("Restarted:")]
+        assert restarted == ([] if why is None else [
+            f"Restarted:         {why}: sim_node /espo was killed by SIGKILL (status 137) "
+            "during training"]), info
     assert "Traceback" not in run.output
     for part in range(3):
         require_complete(tmp_path / "run" / f"run_{part}.mcap")

@@ -22,8 +22,10 @@ from mcap.reader import make_reader
 
 from espo_ros.contract import (
     DEFAULT_NAMESPACE,
+    DIAGNOSTICS,
     LEARNER_STATS,
     MODES,
+    RESTART_STATUS,
     RUN_METADATA,
     UPDATE_STATS_TYPE,
     in_namespace,
@@ -221,6 +223,29 @@ def load_run(path: str | os.PathLike[str], topic: str | None = None) -> RunData:
                          f"of the run's session {session:016x} (espo_run session_id); the "
                          "record holds no update of its own run")
     return RunData(path=path, meta=meta, rows=rows, stats_topic=topic)
+
+
+def restarts_of(run: RunData) -> list[str]:
+    """Why this record's session began, where `espo train --restarts` started its learner
+    again: the messages of the ``<learner>: restart`` statuses on /diagnostics that name the
+    run's session (a status naming another is not the run's)."""
+    session = run_session(run.meta)
+    found: list[str] = []
+    if session is None:
+        return found
+    with run.path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[QuietDecoderFactory()])
+        try:
+            for _, _, _, msg in reader.iter_decoded_messages(topics=[DIAGNOSTICS],
+                                                             log_time_order=True):
+                for status in msg.status:
+                    values = {kv.key: kv.value for kv in status.values}
+                    if (status.name.endswith(RESTART_STATUS)
+                            and values.get("session") == f"{session:016x}"):
+                        found.append(f"restart {values.get('restart', '?')}: {status.message}")
+        except Exception:  # noqa: BLE001 - a damaged diagnostics message tells nothing
+            return found
+    return found
 
 
 # ---------------------------------------------------------------------------------------------

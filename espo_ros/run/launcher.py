@@ -27,6 +27,7 @@ from espo_ros.contract import (
     EXIT_RECORD_FAILED,
     EXIT_SIGNAL_BASE,
     EXIT_TERMINATED,
+    RESTART_ENV,
 )
 from espo_ros.envs.groups import describe_groups
 from espo_ros.protocol import write_key_file
@@ -192,6 +193,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
             # recorder has subscribed to every run topic, and gives up after its timeout.
         restarted = sims_lost = 0
+        restart_note: dict[str, str] = {}  # the restarted learner's why, for its record
         while signals.first is None:
             learner = start("learner_node", learner_command(
                 config_file, run_dir, namespaces, step_timeout, resume,
@@ -199,7 +201,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
                 connect_timeout=connect_timeout), None,
                 # The learner shares the run folder's lock: it holds it while it trains.
                 learner_environment(env) | ({LOCK_FD_ENV: str(lock)} if lock is not None
-                                            else {}),
+                                            else {}) | restart_note,
                 () if lock is None else (lock,))
             errors = LearnerErrors(learner.popen.stderr)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
@@ -210,6 +212,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             sims_lost += outcome.lost_sim is not None
             for line in reason:
                 print(line, file=sys.stderr, flush=True)
+            restart_note = {RESTART_ENV: f"{restarted} of {restarts}: "
+                            + reason[0].removeprefix("espo: ").split("; last lines")[0]}
             if outcome.lost_sim is not None:
                 errors.restarting = True
                 stop([learner])  # stopped, it checkpoints its last finished update
