@@ -55,8 +55,7 @@ def test_a_killed_learner_restarts_and_the_run_equals_one_resumed_by_hand(
                      timeout=60)
     assert run.wait(timeout=300) == 0, run.output
     assert run.output.count("espo: learner_node was killed by SIGKILL (status 137)") == 2
-    assert "espo: restarts: 2 of 2 (0 sim(s) lost and started again, 2 learner(s) lost)" \
-        in run.output
+    assert "espo: restarts: 2 of 2: 0 sims lost, 0 rejoined; 2 learners lost" in run.output
     assert "Traceback" not in run.output
     # Each learner session has its own finished record file; the summary names the bag.
     for part in range(3):
@@ -85,8 +84,7 @@ def test_a_killed_sim_is_started_again_and_the_run_equals_one_resumed_by_hand(
     assert run.wait(timeout=300) == 0, run.output
     assert run.output.count("espo: sim_node /espo was killed by SIGKILL (status 137) during "
                             "training") == 2
-    assert "espo: restarts: 2 of 2 (2 sim(s) lost and started again, 0 learner(s) lost)" \
-        in run.output
+    assert "espo: restarts: 2 of 2: 2 sims lost, 2 rejoined; 0 learners lost" in run.output
     assert "continue it with" not in run.output  # the launcher does, not the user
     # Each restarted session's record says why it began (espo info reads /diagnostics).
     for part, why in ((0, None), (1, "restart 1 of 2"), (2, "restart 2 of 2")):
@@ -126,8 +124,7 @@ def test_a_learner_that_lost_its_remote_sim_is_started_again_and_it_rejoins(
         sim.popen.send_signal(signal.SIGCONT)
     assert run.wait(timeout=300) == 0, run.output
     assert "restarting the learner (restart 1 of 1) from the checkpoint" in run.output
-    assert "espo: restarts: 1 of 1 (0 sim(s) lost and started again, 1 learner(s) lost)" \
-        in run.output
+    assert "espo: restarts: 1 of 1: 0 sims lost, 0 rejoined; 1 learner lost" in run.output
     assert RESUMED.findall(run.output) == ["2"], run.output
     assert len(rows(tmp_path / "run" / "progress.csv")) == EPOCHS
 

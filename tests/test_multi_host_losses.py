@@ -35,7 +35,6 @@ def test_a_sim_host_cut_off_past_the_step_timeout_rejoins_the_run(hosts, procs, 
         # participant's interfaces when it is made).
         ip("-n", hosts.learner_ns, "link", "set", hosts.learner_dev, "up")
     assert learner.wait(timeout=240) == 0, learner.output
-    assert "espo: restarts: 1 of 1 (0 sim(s) lost and started again, 1 learner(s) lost)" \
-        in learner.output
+    assert "espo: restarts: 1 of 1: 0 sims lost, 0 rejoined; 1 learner lost" in learner.output
     assert len(read_progress(tmp_path / "ros" / "progress.csv")) == EPOCHS
     assert "Traceback" not in learner.output

@@ -74,6 +74,10 @@ from espo_ros.run.watching import (
 RECORDER_STALL_TIMEOUT = 20.0
 
 
+def plural(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def sims_text(layout: list[tuple[int, int]], namespaces: list[str]) -> str:
     if layout:
         return f"{len(layout)} sim node(s)"
@@ -192,7 +196,8 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             print(f"espo: recording to {path}", flush=True)
             # No wait here: the learner (wait_for_recorder) starts stepping only once the
             # recorder has subscribed to every run topic, and gives up after its timeout.
-        restarted = sims_lost = 0
+        restarted = sims_lost = rejoined = 0
+        sim_back: Progress | None = None  # after a sim's restart: has the run gone on since?
         restart_note: dict[str, str] = {}  # the restarted learner's why, for its record
         while signals.first is None:
             learner = start("learner_node", learner_command(
@@ -205,6 +210,9 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
                 () if lock is None else (lock,))
             errors = LearnerErrors(learner.popen.stderr)
             outcome = watch(learner, sims, recorder, heartbeat, signals, progress)
+            if sim_back is not None and sim_back.started():
+                rejoined += 1  # the restarted sim and the new learner trained on
+            sim_back = None
             reason = restart_reason(outcome, learner, signals, errors)
             if restarted >= restarts or reason is None:
                 break
@@ -215,6 +223,7 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
             restart_note = {RESTART_ENV: f"{restarted} of {restarts}: "
                             + reason[0].removeprefix("espo: ").split("; last lines")[0]}
             if outcome.lost_sim is not None:
+                sim_back = Progress(run_dir / "progress.csv")
                 errors.restarting = True
                 stop([learner])  # stopped, it checkpoints its last finished update
                 sims[outcome.lost_sim] = start_sim(outcome.lost_sim)
@@ -237,8 +246,9 @@ def _launch(cfg: TrainConfig, run_dir: Path, resume: str | Path | None,
         else:
             outcome = Outcome(EXIT_SIGNAL_BASE + signals.first)
         if restarted:
-            print(f"espo: restarts: {restarted} of {restarts} ({sims_lost} sim(s) lost and "
-                  f"started again, {restarted - sims_lost} learner(s) lost)", flush=True)
+            print(f"espo: restarts: {restarted} of {restarts}: {plural(sims_lost, 'sim')} "
+                  f"lost, {rejoined} rejoined; {plural(restarted - sims_lost, 'learner')} lost",
+                  flush=True)
     finally:
         if signals.first is not None:
             outcome.messages.insert(0, f"espo: {signals.first.name}: stopping the learner, "
