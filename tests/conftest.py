@@ -213,11 +213,13 @@ class Proc:
         self._reader.join(timeout=5)
         return code
 
-    def stop(self) -> None:
+    def stop(self, timeout: float = 10.0) -> None:
+        """SIGINT, then SIGKILL after ``timeout`` s (a node draining a flood's backlog on a
+        loaded machine may need longer: give it more where its exit report matters)."""
         if self.popen.poll() is None:
             self.popen.send_signal(2)
             try:
-                self.popen.wait(timeout=10)
+                self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
                 self.popen.kill()
                 self.popen.wait(timeout=5)

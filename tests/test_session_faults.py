@@ -152,7 +152,8 @@ def test_command_flood_delays_but_never_changes_the_run(procs, ros_node, referen
     # Whether the run's own command is crowded out of the sim's queue (and sent again)
     # depends on how fast this machine drains it, as for the answer flood: a quiet CI box
     # kept up once. The next test makes the learner send again on every machine.
-    the_sim.stop()
+    the_sim.stop(timeout=60)  # once not stopped within 10 s beside a training (CI)
+    assert the_sim.popen.returncode == 0, (the_sim.popen.returncode, the_sim.output[-3000:])
     # The flood reached the sim (more than one queue's worth; DDS drops what overflows the
     # 1000-deep queues, so not every one of the 20,000 arrives).
     assert count(SIM_REJECTED, the_sim.output) > 1000
@@ -195,8 +196,8 @@ def test_a_sim_paused_mid_rollout_is_sent_the_command_again_and_answers_it_once(
     assert paused_after[0] < 100, paused_after
     assert count(RESENT, run.output) >= 2  # 2 s paused: sent again at least every 0.5 s
     assert count(EARLIER, run.output) >= 1  # the repeats' answers: dropped
-    the_sim.stop()
-    # Its exit report is printed as it stops: killed after Proc.stop's 10 s, it has none.
+    the_sim.stop(timeout=60)
+    # Its exit report is printed as it stops: killed after the stop timeout, it has none.
     assert the_sim.popen.returncode == 0, (the_sim.popen.returncode, the_sim.output)
     assert count(ANSWERED_AGAIN, the_sim.output) >= 1  # the repeats: answered, not stepped
 
@@ -311,7 +312,8 @@ def test_replay_of_another_run_into_a_live_run_changes_nothing(procs, reference,
     assert "published" in replay.output, replay.output
     assert rows(tmp_path / "run" / "progress.csv") == reference
     assert "session:" in run.output  # the replayed answers were seen and refused
-    the_sim.stop()
+    the_sim.stop(timeout=60)
+    assert the_sim.popen.returncode == 0, (the_sim.popen.returncode, the_sim.output[-3000:])
     assert count(SIM_REJECTED, the_sim.output) > 0
 
 
