@@ -111,14 +111,19 @@ def test_forged_policies_and_stats_leave_the_record_and_espo_eval_as_the_runs(
         for rec in recorders:
             rec.stop()
             assert rec.popen.returncode == 0, rec.output
-    assert rogue.sent >= 8 and len(rogue.genuine) >= 2, (rogue.sent, len(rogue.genuine))
-    last = rogue.genuine[-1]
+    assert rogue.sent >= 8 and len(rogue.genuine) >= 1, (rogue.sent, len(rogue.genuine))
 
     # With the run key: every forged output is on its foreign topic, counted as foreign,
     # and nothing of the run is lost or missing.
     topics = decoded(keyed)
     assert [s.epoch for s in topics[f"{NS}/learner/stats"]] == [0, 1, 2]
-    assert {p.epoch for p in topics[f"{NS}/learner/policy"]} == {m.epoch for m in rogue.genuine}
+    # Every update's policy, and nothing else, on the run's topic (the rogue may miss the
+    # last one: the learner exits right after publishing it, before a loaded test process
+    # has taken it).
+    own_policies = topics[f"{NS}/learner/policy"]
+    assert {p.epoch for p in own_policies} == {1, 2, 3}
+    assert {m.epoch for m in rogue.genuine} <= {1, 2, 3}
+    last = max(own_policies, key=lambda p: p.epoch)
     assert {s.epoch for s in topics[foreign_topic(f"{NS}/learner/stats")]} == {
         FORGED_STATS_EPOCH}
     assert {p.epoch for p in topics[foreign_topic(f"{NS}/learner/policy")]} == {FORGED_EPOCH}
