@@ -213,9 +213,9 @@ class Proc:
         self._reader.join(timeout=5)
         return code
 
-    def stop(self, timeout: float = 10.0) -> None:
-        """SIGINT, then SIGKILL after ``timeout`` s (a node draining a flood's backlog on a
-        loaded machine may need longer: give it more where its exit report matters)."""
+    def stop(self, timeout: float = 30.0) -> None:
+        """SIGINT, then SIGKILL after ``timeout`` s: a clean stop of a node took 14 s once
+        on a loaded machine, and one draining a flood's backlog more."""
         if self.popen.poll() is None:
             self.popen.send_signal(2)
             try:
