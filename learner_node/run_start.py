@@ -15,9 +15,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from espo_ros.contract import RESTART_ENV, RESTART_STATUS, SIM_TRANSITIONS, in_namespace
 from espo_ros.ros.convert import diagnostic_msg
 from espo_ros.ros.remote_env import RemoteVectorEnv
-
-# rmw_dds_common's name for the node of an endpoint whose participant's node list is unknown.
-UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+from espo_ros.ros.sim_specs import UNKNOWN_NODE_NAME
 
 
 class RecorderTimeoutError(RuntimeError):

@@ -12,6 +12,9 @@ from rclpy.node import Node
 from espo_ros.envs.multi_objective import objective_names
 from espo_ros.ros.sim_link import SimLink, SimMismatchError
 
+# rmw_dds_common's name for the node of an endpoint whose participant's node list is unknown.
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+
 
 def spec_publishers(node: Node, link: SimLink) -> list:
     return node.get_publishers_info_by_topic(link.spec_topic)
@@ -34,7 +37,7 @@ def check_alone(node: Node, link: SimLink) -> None:
     pubs = spec_publishers(node, link)
     names = ", ".join(sorted(
         f"{p.node_namespace.rstrip('/')}/{p.node_name}"
-        if p.node_name != "_NODE_NAME_UNKNOWN_" else "a node not yet named"
+        if p.node_name != UNKNOWN_NODE_NAME else "a node not yet named"
         for p in pubs))
     how = ("the run key tells another run's sim by an EnvSpec without its MAC, and not "
            "every other one sent such" if link.signer.enabled else
